@@ -25,6 +25,8 @@ _LAZY = {
     "TartanAirSequence": "autoloop.data.tartanair",
     "find_sequences": "autoloop.data.tartanair",
     "scaled_intrinsics": "autoloop.data.tartanair",
+    "sequence_intrinsics": "autoloop.data.tartanair",
+    "INTRINSICS_FILE": "autoloop.data.tartanair",
     "SyntheticConfig": "autoloop.data.synthetic",
     "generate_synthetic": "autoloop.data.synthetic",
 }

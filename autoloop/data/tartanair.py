@@ -15,6 +15,9 @@ Conventions (see ``dpvo_facts.md`` section f):
 * Depths are metric (metres, z along the optical axis) as stored. The training loader divides
   depths and translations by :data:`DEPTH_SCALE` and replaces ``inf`` by 1; this reader does not.
 * Intrinsics default to fx = fy = 320, cx = 320, cy = 240 at 640x480, scaled with the resolution.
+  An optional ``intrinsics.txt`` in the sequence folder (one line ``fx fy cx cy`` in pixels at the
+  folder's image size) overrides them: :func:`sequence_intrinsics` is the one place that decides,
+  used by this reader, the loop database and the trainer.
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ __all__ = [
     "TartanAirSequence",
     "find_sequences",
     "scaled_intrinsics",
+    "sequence_intrinsics",
+    "INTRINSICS_FILE",
 ]
 
 #: Upstream DPVO divides TartanAir depths and translations by this factor when training
@@ -50,6 +55,7 @@ DEFAULT_IMAGE_SIZE = (640, 480)
 IMAGE_DIR = "image_left"
 DEPTH_DIR = "depth_left"
 POSE_FILE = "pose_left.txt"
+INTRINSICS_FILE = "intrinsics.txt"
 
 
 def scaled_intrinsics(width: int, height: int, base=DEFAULT_INTRINSICS, base_size=DEFAULT_IMAGE_SIZE):
@@ -61,6 +67,47 @@ def scaled_intrinsics(width: int, height: int, base=DEFAULT_INTRINSICS, base_siz
     sx, sy = width / base_size[0], height / base_size[1]
     fx, fy, cx, cy = base
     return (fx * sx, fy * sy, cx * sx, cy * sy)
+
+
+def read_intrinsics_file(path: str | Path) -> tuple[float, float, float, float]:
+    """Parse an ``intrinsics.txt``: four numbers ``fx fy cx cy`` (pixels); ``#`` starts a comment.
+
+    Raises:
+        DatasetError: naming the file when it does not hold exactly four finite numbers with
+            positive focal lengths.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read intrinsics file ({err})") from err
+    tokens = [tok for line in text.splitlines() for tok in line.split("#", 1)[0].split()]
+    try:
+        values = [float(tok) for tok in tokens]
+    except ValueError:
+        values = []
+    if len(values) != 4 or not all(np.isfinite(values)) or values[0] <= 0 or values[1] <= 0:
+        raise DatasetError(
+            f"{path}: expected one line 'fx fy cx cy' (four numbers in pixels, fx and fy > 0), got {text.strip()[:80]!r}"
+        )
+    return tuple(values)
+
+
+def sequence_intrinsics(folder: str | Path, image_hw: tuple[int, int]) -> tuple[float, float, float, float]:
+    """Pinhole intrinsics ``(fx, fy, cx, cy)`` of the sequence in ``folder`` at its image size.
+
+    ``folder/intrinsics.txt`` (``fx fy cx cy`` at the folder's own image size) wins when present;
+    otherwise the TartanAir defaults scaled to ``image_hw``.
+
+    Args:
+        folder: the sequence folder.
+        image_hw: ``(height, width)`` of the sequence's images.
+    """
+    path = Path(folder) / INTRINSICS_FILE
+    if path.is_file():
+        return read_intrinsics_file(path)
+    height, width = image_hw
+    return scaled_intrinsics(int(width), int(height))
 
 
 def _is_sequence(folder: Path) -> bool:
@@ -104,7 +151,8 @@ class TartanAirSequence:
         camera_to_world_np: ``(N, 7)`` float64 poses ``[t, q_xyzw]`` in camera axes.
         poses_ned: ``(N, 7)`` float64 rows as stored in ``pose_left.txt`` (quaternions normalised).
         image_size: ``(width, height)`` of the first image.
-        intrinsics: ``(fx, fy, cx, cy)``.
+        intrinsics: ``(fx, fy, cx, cy)``: the ``intrinsics`` argument, else the folder's
+            ``intrinsics.txt``, else the TartanAir defaults scaled to the image size.
     """
 
     def __init__(self, path: str | Path, intrinsics: tuple[float, float, float, float] | None = None):
@@ -112,12 +160,13 @@ class TartanAirSequence:
 
         Args:
             path: folder holding ``image_left/`` and ``pose_left.txt``.
-            intrinsics: ``(fx, fy, cx, cy)`` overriding the default TartanAir intrinsics scaled to
-                the image size.
+            intrinsics: ``(fx, fy, cx, cy)`` overriding both ``intrinsics.txt`` and the default
+                TartanAir intrinsics scaled to the image size.
 
         Raises:
             DatasetError: missing folder or pose file, malformed pose lines (file and line named),
-                image/pose or depth/image count mismatch, unreadable first image.
+                image/pose or depth/image count mismatch, unreadable first image, malformed
+                ``intrinsics.txt``.
         """
         self.path = Path(path)
         if not self.path.is_dir():
@@ -151,9 +200,10 @@ class TartanAirSequence:
 
         first = self.load_image(0)
         self.image_size = (int(first.shape[1]), int(first.shape[0]))
-        self.intrinsics = tuple(float(v) for v in intrinsics) if intrinsics is not None else scaled_intrinsics(
-            *self.image_size
-        )
+        if intrinsics is not None:
+            self.intrinsics = tuple(float(v) for v in intrinsics)
+        else:
+            self.intrinsics = sequence_intrinsics(self.path, (self.image_size[1], self.image_size[0]))
 
     @property
     def name(self) -> str:

@@ -169,3 +169,23 @@ def test_bad_depth_and_missing_depth(tmp_path):
     assert nodepth.depth_paths is None
     with pytest.raises(DatasetError, match="no depth_left"):
         nodepth.load_depth(0)
+
+
+def test_intrinsics_file_overrides_defaults(tmp_path):
+    from autoloop.data.tartanair import sequence_intrinsics
+
+    make_sequence(tmp_path / "s", frames=1, width=64, height=48, depth=False)
+    assert sequence_intrinsics(tmp_path / "s", (48, 64)) == pytest.approx((32.0, 32.0, 32.0, 24.0))
+    (tmp_path / "s" / "intrinsics.txt").write_text("# fx fy cx cy at 64x48\n48.1 47.5 31.2 23.9\n")
+    assert sequence_intrinsics(tmp_path / "s", (48, 64)) == pytest.approx((48.1, 47.5, 31.2, 23.9))
+    assert TartanAirSequence(tmp_path / "s").intrinsics == pytest.approx((48.1, 47.5, 31.2, 23.9))
+    # an explicit argument still wins over the file
+    assert TartanAirSequence(tmp_path / "s", intrinsics=(1, 2, 3, 4)).intrinsics == (1.0, 2.0, 3.0, 4.0)
+
+
+@pytest.mark.parametrize("text", ["48 47 31", "48 47 31 23 1", "fx fy cx cy", "0 47 31 23", "48 nan 31 23", ""])
+def test_malformed_intrinsics_file_is_named(tmp_path, text):
+    make_sequence(tmp_path / "s", frames=1, depth=False)
+    (tmp_path / "s" / "intrinsics.txt").write_text(text)
+    with pytest.raises(DatasetError, match=r"intrinsics\.txt: expected one line 'fx fy cx cy'"):
+        TartanAirSequence(tmp_path / "s")
