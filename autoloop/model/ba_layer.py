@@ -6,6 +6,14 @@ iteration per call, pose damping 10, depth damping 1e-4, bounds ``(−64, −64,
 residuals up to 250 px, inverse depth clamped to [1e-3, 10]) and keeps the autograd graph,
 so the loss gradients reach the update operator's ``delta`` (through the targets) and
 ``weight``.
+
+Which build runs is a choice (:attr:`TrainingBA.no_grad_kernel`), not an accident of autograd:
+with gradients, always the differentiable ``ba_reference`` in the inputs' dtype (float32 in
+training). Without gradients (validation under ``torch.no_grad``) the default runs the
+extension kernel, which is faster and computes in float64 inside, so validation numbers can
+differ from a training-mode forward at float32 round-off (poses by ≈6e-6, inverse depths
+by ≈7e-5 after three iterations of a random-weight network, ``tests/model/test_ba_layer.py``); ``no_grad_kernel=False`` runs the reference there too, so validation computes
+exactly as training does.
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ import torch
 
 from autoloop.geometry import SE3
 from autoloop.geometry.patch_transform import transform_patches
-from autoloop.ops.ba import ba
+from autoloop.ops.ba import ba, ba_reference
 
 __all__ = ["TrainingBA", "reproject"]
 
@@ -63,6 +71,10 @@ class TrainingBA:
     max_residual: float = 250.0
     #: inverse-depth bounding rule (see ``autoloop.ops.ba.DEPTH_UPDATES``)
     depth_update: str = "clamp"
+    #: without gradients (``no_grad`` validation): True runs the extension kernel (float64
+    #: inside, faster) where it is built, False the float32 reference as in training. With
+    #: gradients the differentiable reference always runs.
+    no_grad_kernel: bool = True
 
     def bounds(self, feature_hw: tuple[int, int]) -> tuple[float, float, float, float]:
         """``(−margin, −margin, w + margin, h + margin)`` for a (h, w) feature map."""
@@ -100,9 +112,10 @@ class TrainingBA:
             ``(poses SE3 (B, N), patches (B, K, 3, P, P))``.
         """
         bounds = self.bounds(feature_hw)
+        solve = ba if self.no_grad_kernel else ba_reference
         new_poses, new_patches = [], []
         for b in range(poses.data.shape[0]):
-            g, p = ba(
+            g, p = solve(
                 poses.data[b], patches[b], intrinsics[b], targets[b], weights[b], ii, jj, kk, t0, t1,
                 iterations=self.iterations, lmbda=self.lmbda, ep=self.ep, bounds=bounds,
                 max_residual=self.max_residual, depth_update=self.depth_update,

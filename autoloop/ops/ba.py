@@ -103,7 +103,8 @@ def ba_reference(
     """Dense, differentiable Gauss–Newton bundle adjustment (no batch dimension).
 
     Per iteration: residual ``r = target − proj(centre)``; an edge is valid when the
-    homogeneous depth of its centre in frame ``jj`` is > 0.2, ``‖r‖∞ < max_residual`` and the
+    homogeneous depth of its centre in frame ``jj`` is > 0.2, ``‖r‖₂ < max_residual`` (the
+    Euclidean norm, as upstream's PyTorch and CUDA BAs) and the
     projected centre lies strictly inside ``bounds``; invalid edges get zero residual and
     weight. With W = diag(weights): pose block B (JᵀWJ over free poses), coupling E (JᵀWJz),
     depth diagonal C (JzᵀWJz), v = JᵀWr, w = JzᵀWr; ``Q = 1/(C + lmbda)``,
@@ -126,7 +127,7 @@ def ba_reference(
         ep: additive damping of the pose system's diagonal.
         bounds: ``(xmin, ymin, xmax, ymax)`` box for the projected centre; None gives
             ``(−64, −64, 2·cx + 64, 2·cy + 64)`` with the intrinsics of frame ``jj``.
-        max_residual: edges with a residual component this large or larger are dropped.
+        max_residual: edges whose residual norm ``‖r‖₂`` is this large or larger are dropped.
         depth_update: one of :data:`DEPTH_UPDATES`.
         structure_only: move only the inverse depths.
 
@@ -173,7 +174,7 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
     x, y = proj[:, 0], proj[:, 1]
     valid = (
         in_front
-        & (residual.abs().amax(dim=-1) < max_residual)
+        & (residual.square().sum(-1) < max_residual * max_residual)  # ‖r‖₂ < max, no sqrt
         & (x > xmin) & (y > ymin) & (x < xmax) & (y < ymax)
     )
     # where() rather than a product: a non-finite residual on an invalid edge must not leak

@@ -255,8 +255,19 @@ def test_large_residual_edges_are_ignored():
     # with a larger cut-off the same edges do count
     loose = run(extra, poses, patches, 1, 4, iterations=1, max_residual=200.0)
     assert not torch.allclose(loose[0], base[0])
-    # the cut-off is per component (‖r‖∞): an offset (100, 100) is kept at 128
+    # the cut-off is on the Euclidean norm ‖r‖₂ (upstream's rule), not per component:
+    # (100, 100) has both components below 128 but norm 141.4, so it is dropped at 128 ...
     extra["targets"][-2:] = proj + torch.tensor([[100.0, 100.0], [-100.0, 100.0]])
+    diagonal = run(extra, poses, patches, 1, 4, iterations=1, max_residual=128.0)
+    torch.testing.assert_close(diagonal[0], base[0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(diagonal[1], base[1], atol=1e-12, rtol=0)
+    # ... and kept at 142 (just above its norm)
+    above = run(extra, poses, patches, 1, 4, iterations=1, max_residual=142.0)
+    uncut = run(extra, poses, patches, 1, 4, iterations=1, max_residual=1e9)
+    torch.testing.assert_close(above[0], uncut[0], atol=1e-12, rtol=0)
+    assert not torch.allclose(above[0], base[0])
+    # (90, 80): norm 120.4 < 128, kept
+    extra["targets"][-2:] = proj + torch.tensor([[90.0, 80.0], [-90.0, -80.0]])
     kept = run(extra, poses, patches, 1, 4, iterations=1, max_residual=128.0)
     uncut = run(extra, poses, patches, 1, 4, iterations=1, max_residual=1e9)
     torch.testing.assert_close(kept[0], uncut[0], atol=1e-12, rtol=0)

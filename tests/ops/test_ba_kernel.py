@@ -101,6 +101,26 @@ def test_rejected_edges(device):
 
 
 @needs_ext
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_residual_gate_is_the_euclidean_norm(device, dtype):
+    """Both builds drop an edge when ‖r‖₂ >= max_residual (upstream's rule), not ‖r‖∞.
+
+    Every fifth target moves by (100, 100) or (-95, 90): both components stay below the
+    cut-off 128 while the norm (141, 131) exceeds it, so a kernel gating per component would
+    keep edges the reference (tests/model/test_ba.py checks its rule) drops.
+    """
+    problem = _problem(device, dtype, seed=8)
+    picked = torch.arange(0, problem["targets"].shape[0], 5, device=device)
+    offsets = torch.tensor([[100.0, 100.0], [-95.0, 90.0]], dtype=dtype, device=device)
+    problem["targets"][picked] += offsets[torch.arange(picked.shape[0], device=device) % 2]
+    wide = dict(INFERENCE, bounds=(-1e4, -1e4, 1e4, 1e4))
+    got, want = _both(problem, 1, 6, **wide)
+    _assert_same(got, want, dtype)
+    loose, _ = _both(problem, 1, 6, **dict(wide, max_residual=1e4))  # the gate did cut
+    assert not torch.allclose(loose[0], got[0])
+
+
+@needs_ext
 def test_failed_cholesky_keeps_poses(device):
     """Negative weights make the damped system indefinite: dX = 0, depths still move."""
     problem = _problem(device, torch.float64, seed=6)
