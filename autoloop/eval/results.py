@@ -1,0 +1,223 @@
+"""Evaluation results: per-trial and per-sequence records, and the files a run writes.
+
+``results.json`` (everything), ``results.csv`` (one row per trial plus one ``median`` row per
+sequence) and ``results.md`` (the paper's table layout: one row per method, one column per
+sequence, the averages and FPS, DPVO's and AutoLoop's published numbers above this run's).
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+from autoloop.eval.published import benchmark_for, paper_column, published_table
+from autoloop.utils.io import atomic_write_text
+
+__all__ = ["TrialResult", "SequenceResult", "RunResult", "write_results", "markdown_table", "csv_text"]
+
+
+@dataclasses.dataclass
+class TrialResult:
+    """One VO run on one sequence.
+
+    Attributes:
+        trial: 0-based trial index; ``seed`` the seed it ran with.
+        status: ``"ok"`` or ``"failed"`` (then ``reason`` says why).
+        ate: ATE RMSE in metres (None when failed); ``ate_stats`` the other evo statistics.
+        frames: frames given to VO; ``vo_seconds`` wall time of ``track`` + ``finish`` only;
+            ``fps = frames / vo_seconds`` (None when unknown, e.g. a resumed trial without timing).
+        trajectory: the TUM file of the estimate (relative to the run folder).
+    """
+
+    trial: int
+    seed: int
+    status: str = "ok"
+    reason: str = ""
+    ate: float | None = None
+    ate_stats: dict = dataclasses.field(default_factory=dict)
+    frames: int = 0
+    vo_seconds: float | None = None
+    fps: float | None = None
+    trajectory: str = ""
+
+
+@dataclasses.dataclass
+class SequenceResult:
+    """All trials of one sequence; ``status`` is ``"failed"`` when any trial failed."""
+
+    name: str
+    column: str | None
+    trials: list[TrialResult] = dataclasses.field(default_factory=list)
+    status: str = "ok"
+    reason: str = ""
+    groundtruth: str = ""
+    evo_command: str = ""
+    plot: str = ""
+
+    @property
+    def ok_trials(self) -> list[TrialResult]:
+        return [t for t in self.trials if t.status == "ok" and t.ate is not None]
+
+    @property
+    def median_ate(self) -> float | None:
+        """Median ATE over the trials (None unless every trial succeeded)."""
+        if self.status != "ok" or not self.ok_trials:
+            return None
+        return float(statistics.median(t.ate for t in self.ok_trials))
+
+    @property
+    def fps(self) -> float | None:
+        """Mean frames/s over the timed trials."""
+        values = [t.fps for t in self.trials if t.status == "ok" and t.fps is not None]
+        return float(sum(values) / len(values)) if values else None
+
+    def finalize(self) -> None:
+        """Set ``status``/``reason`` from the trials."""
+        failed = [t for t in self.trials if t.status != "ok"]
+        if failed:
+            self.status = "failed"
+            self.reason = "; ".join(f"trial {t.trial}: {t.reason}" for t in failed)
+        elif not self.trials and self.status == "ok":
+            self.status, self.reason = "failed", "no trials ran"
+
+
+@dataclasses.dataclass
+class RunResult:
+    """A whole evaluation run."""
+
+    dataset: str
+    weights: str | None
+    oracle: bool
+    trials: int
+    seed: int
+    stride: int | None
+    sequences: list[SequenceResult] = dataclasses.field(default_factory=list)
+    config: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def random_weights(self) -> bool:
+        return self.weights is None and not self.oracle
+
+    def averages(self) -> dict[str, float | None]:
+        """The paper's average columns over this run's sequences (mean of per-sequence medians).
+
+        ``None`` when a sequence counted by the average failed (an average over fewer sequences
+        would not be comparable with the paper's).
+        """
+        bench = benchmark_for(self.dataset)
+        out: dict[str, float | None] = {}
+        for name, prefix in bench.averages:
+            members = [s for s in self.sequences
+                       if prefix is None or (s.column or s.name).upper().startswith(prefix)]
+            values = [s.median_ate for s in members]
+            out[name] = float(sum(values) / len(values)) if values and None not in values else None
+        return out
+
+    def fps(self) -> float | None:
+        values = [s.fps for s in self.sequences if s.fps is not None]
+        return float(sum(values) / len(values)) if values else None
+
+    def to_dict(self) -> dict[str, Any]:
+        seqs = []
+        for s in self.sequences:
+            d = dataclasses.asdict(s)
+            d.update(median_ate=s.median_ate, fps=s.fps)
+            seqs.append(d)
+        return {"dataset": self.dataset, "weights": self.weights, "random_weights": self.random_weights,
+                "oracle": self.oracle, "trials": self.trials, "seed": self.seed, "stride": self.stride,
+                "averages": self.averages(), "fps": self.fps(), "sequences": seqs, "config": self.config,
+                "metric": "evo APE translation part, Sim(3) Umeyama alignment (align=True, correct_scale=True), "
+                          "RMSE in metres; median over trials; averages = mean of per-sequence medians"}
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop")) -> str:
+    """The paper's layout: methods as rows, sequences then averages (and FPS) as columns."""
+    bench = benchmark_for(run.dataset)
+    ours = {s.column: s for s in run.sequences if s.column}
+    extra = [s for s in run.sequences if not s.column]  # not a paper column (e.g. validation split)
+    columns = list(bench.columns) + [s.name for s in extra]
+    avg_names = [name for name, _ in bench.averages]
+    header = ["Method"] + columns + avg_names + ["FPS"]
+    lines = [f"## {bench.title}", ""]
+    label = "this run (oracle update)" if run.oracle else (
+        "this run (RANDOM WEIGHTS: numbers meaningless)" if run.random_weights else f"this run ({run.weights})")
+    lines.append(f"Median of {run.trials} trial(s) per sequence, ATE in metres after Sim(3) alignment "
+                 f"(evo `-as`); averages are means of the per-sequence medians; `-` = not run / not reported.")
+    lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for method, row in published_table(run.dataset, methods).items():
+        cells = [f"{method} (paper)"]
+        for col in columns + avg_names:
+            v = row.get(col)
+            cells.append(_fmt(v.value) if v and v.value is not None else (v.note if v and v.note else "-"))
+        fps = row.get("fps")
+        cells.append(_fmt(fps.value, 0) if fps and fps.value is not None else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    footnotes = []
+    cells = [f"**{label}**"]
+    for col in columns:
+        seq = ours.get(col) or next((s for s in extra if s.name == col), None)
+        if seq is None:
+            cells.append("-")
+        elif seq.status != "ok":
+            footnotes.append(f"{seq.name}: {seq.reason}")
+            cells.append(f"failed[{len(footnotes)}]")
+        else:
+            cells.append(_fmt(seq.median_ate))
+    averages = run.averages()
+    cells += [_fmt(averages[name]) for name in avg_names]
+    cells.append(_fmt(run.fps(), 1))
+    lines.append("| " + " | ".join(cells) + " |")
+    if footnotes:
+        lines.append("")
+        lines += [f"[{i}] failed: {text}" for i, text in enumerate(footnotes, start=1)]
+    if run.random_weights:
+        lines += ["", "**WARNING: random network weights (no --weights): these ATEs only show that the chain runs; "
+                      "they say nothing about accuracy.**"]
+    lines.append("")
+    return "\n".join(lines)
+
+
+CSV_FIELDS = ("sequence", "column", "trial", "seed", "status", "ate_rmse", "ate_mean", "ate_median", "ate_max",
+              "scale", "num_matched", "num_estimated", "frames", "vo_seconds", "fps", "trajectory", "reason")
+
+
+def csv_text(run: RunResult) -> str:
+    """One row per trial, then a ``median`` row per sequence and an ``average`` row per average."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for s in run.sequences:
+        for t in s.trials:
+            row = {"sequence": s.name, "column": s.column or "", "trial": t.trial, "seed": t.seed,
+                   "status": t.status, "frames": t.frames, "vo_seconds": t.vo_seconds, "fps": t.fps,
+                   "trajectory": t.trajectory, "reason": t.reason}
+            row.update({k: t.ate_stats.get(k) for k in CSV_FIELDS if k in t.ate_stats})
+            writer.writerow(row)
+        writer.writerow({"sequence": s.name, "column": s.column or "", "trial": "median", "status": s.status,
+                         "ate_rmse": s.median_ate, "fps": s.fps, "reason": s.reason})
+    for name, value in run.averages().items():
+        writer.writerow({"sequence": name, "trial": "average", "ate_rmse": value, "fps": run.fps()})
+    return buf.getvalue()
+
+
+def write_results(run: RunResult, out_dir: str | Path) -> dict[str, Path]:
+    """Write ``results.json``, ``results.csv`` and ``results.md`` into ``out_dir`` (atomically)."""
+    out_dir = Path(out_dir)
+    paths = {"json": out_dir / "results.json", "csv": out_dir / "results.csv", "markdown": out_dir / "results.md"}
+    atomic_write_text(paths["json"], json.dumps(run.to_dict(), indent=2, default=str) + "\n")
+    atomic_write_text(paths["csv"], csv_text(run))
+    atomic_write_text(paths["markdown"], markdown_table(run))
+    return paths
