@@ -3,6 +3,9 @@
 # torch is already importable there (the venv sees system site-packages, so a CUDA torch you
 # installed beforehand is kept), installs the dependencies and the project with its C++/CUDA
 # extension, then runs.   Variables: VENV=.venv  PYTHON=python3  DEMO_OUT=demo_out  PYTEST_ARGS=
+# `make test` runs in strict mode (AUTOLOOP_STRICT=1, see tests/conftest.py): a skipped test
+# fails, so a missing extension or fixture can never leave the run green. STRICT=0 allows skips
+# (a developer run without the extension); one area: make test PYTEST_ARGS=tests/loops
 
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -11,6 +14,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.autoloop-installed
 DEMO_OUT ?= demo_out
 PYTEST_ARGS ?=
+STRICT ?= 1
 INSTALL_INPUTS := setup.py requirements.txt $(shell find cuda_ext -type f 2>/dev/null)
 
 .PHONY: setup demo test bench clean
@@ -29,7 +33,7 @@ demo: setup
 	$(PY) scripts/demo.py --out $(DEMO_OUT)
 
 test: setup
-	$(PY) -m pytest tests -q $(PYTEST_ARGS)
+	AUTOLOOP_STRICT=$(STRICT) $(PY) -m pytest $(if $(filter tests%,$(PYTEST_ARGS)),,tests) -q $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) scripts/bench.py kernels
