@@ -9,11 +9,11 @@ Nothing heavy happens at import: submodules (and the compiled extension) load on
 
 from __future__ import annotations
 
-import importlib
+from autoloop.utils.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
-# public name -> module that defines it (imported lazily, see __getattr__)
+# public name -> module that defines it (imported on first use)
 _LAZY = {
     "SE3": "autoloop.geometry",
     "Sim3": "autoloop.geometry",
@@ -24,14 +24,4 @@ _LAZY = {
     "AutoLoopNet": "autoloop.model.network",
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'autoloop' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _LAZY, extra=("__version__",))

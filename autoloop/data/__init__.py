@@ -8,7 +8,7 @@ Names are imported lazily (nothing heavy happens at ``import autoloop.data``)::
 
 from __future__ import annotations
 
-import importlib
+from autoloop.utils.lazy import lazy_exports
 
 _LAZY = {
     "DatasetError": "autoloop.data.trajectory_io",
@@ -28,19 +28,7 @@ _LAZY = {
     "sequence_intrinsics": "autoloop.data.tartanair",
     "INTRINSICS_FILE": "autoloop.data.tartanair",
     "SyntheticConfig": "autoloop.data.synthetic",
-    "generate_synthetic": "autoloop.data.synthetic",
+    "generate_synthetic": ("autoloop.data.synthetic", "generate"),
 }
 
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name == "generate_synthetic":
-        return importlib.import_module("autoloop.data.synthetic").generate
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'autoloop.data' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _LAZY)

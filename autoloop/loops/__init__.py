@@ -10,7 +10,7 @@ Build it with ``python scripts/precompute_loops.py --root DATA --out loops.db`` 
 
 from __future__ import annotations
 
-import importlib
+from autoloop.utils.lazy import lazy_exports
 
 _LAZY = {
     "LoopConfig": "autoloop.loops.config",
@@ -24,19 +24,7 @@ _LAZY = {
     "relative_pose": "autoloop.loops.groundtruth",
     "GlobalDescriptor": "autoloop.loops.descriptors",
     "register_descriptor": "autoloop.loops.descriptors",
-    "build_loop_database": "autoloop.loops.build",
+    "build_loop_database": ("autoloop.loops.build", "main"),
 }
 
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name == "build_loop_database":
-        return importlib.import_module("autoloop.loops.build").main
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'autoloop.loops' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _LAZY)

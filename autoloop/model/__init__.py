@@ -5,7 +5,7 @@ Submodules are imported on first attribute access (no import-time work).
 
 from __future__ import annotations
 
-import importlib
+from autoloop.utils.lazy import lazy_exports
 
 _LAZY = {
     "BasicEncoder4": "autoloop.model.encoder",
@@ -21,14 +21,4 @@ _LAZY = {
     "save_model": "autoloop.model.checkpoint",
 }
 
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'autoloop.model' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _LAZY)
