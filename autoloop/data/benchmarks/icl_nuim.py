@@ -1,0 +1,139 @@
+"""ICL-NUIM, the TUM-compatible release: ``living_room_traj0_frei_png/{rgb/, depth/, associations.txt}``
+with ``livingRoom0.gt.freiburg`` (office room: ``traj0_frei_png/``, ``traj0.gt.freiburg``).
+
+Layout (each ``*_frei_png.tar.gz`` unpacked under the root, its ``.gt.freiburg`` file put in
+the sequence folder or in ``<root>/TrajectoryGT/``)::
+
+    <root>/living_room_traj0_frei_png/rgb/0.png ...     640x480 colour
+    <root>/living_room_traj0_frei_png/depth/0.png ...
+    <root>/living_room_traj0_frei_png/associations.txt  'idx depth/idx.png idx rgb/idx.png'
+    <root>/living_room_traj0_frei_png/livingRoom0.gt.freiburg   'idx tx ty tz qx qy qz qw'
+
+* Frames: the ``rgb/...`` entries of ``associations.txt`` (the column is found by its ``rgb/``
+  prefix), else ``rgb/*.png`` in numeric order (``10.png`` after ``9.png``).
+* Timestamps: the dataset has no clock; the first column of both files is the frame index.
+  Both become seconds as ``index / frame_rate_hz`` (30 Hz, the nominal rate), so frames and
+  ground truth match exactly by index.
+* Ground truth: TUM layout, camera-to-world, metres, quaternion scalar last.
+* Calibration: the published ICL-NUIM intrinsics ``fx = 481.20, fy = -480.00, cx = 319.50,
+  cy = 239.50`` (640x480, no distortion). The negative fy belongs to the POV-Ray renderer's
+  y-up camera; the ``.gt.freiburg`` poses use the usual y-down camera axes, for which the
+  image rows grow with +y, so the file this reader uses (configs/eval/calib/icl_nuim.txt,
+  the file DPVO's ``evaluate_icl_nuim.py`` points to but never committed) holds ``fy = +480``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from autoloop.data.benchmarks.base import BenchmarkDataset, BenchmarkSequence, EvalDatasetConfig
+from autoloop.data.image_stream import list_images
+from autoloop.data.trajectory_io import DatasetError, read_tum
+
+__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name"]
+
+ICL_SEQUENCES = ([f"living_room_traj{k}_frei_png" for k in range(4)] + [f"traj{k}_frei_png" for k in range(4)])
+
+
+@dataclass(frozen=True)
+class IclNuimConfig(EvalDatasetConfig):
+    """ICL-NUIM options (see configs/eval/icl-nuim.yaml)."""
+
+    sequences: list[str] = field(default_factory=lambda: list(ICL_SEQUENCES))
+    stride: int = 2
+    calibration: str | None = "calib/icl_nuim.txt"
+    #: frames per second used to turn frame indices into seconds (ICL-NUIM renders at 30 Hz).
+    frame_rate_hz: float = 30.0
+    #: association file in the sequence folder (used when present).
+    association_file: str = "associations.txt"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.frame_rate_hz <= 0:
+            raise ValueError(f"frame_rate_hz must be > 0, got {self.frame_rate_hz}")
+
+
+def ground_truth_name(sequence: str) -> str:
+    """``living_room_traj2_frei_png`` -> ``livingRoom2.gt.freiburg``; ``traj1_frei_png`` -> ``traj1.gt.freiburg``."""
+    match = re.fullmatch(r"(living_room_)?traj(\d+)(_frei_png)?", sequence)
+    if match is None:
+        return f"{sequence}.gt.freiburg"
+    return f"livingRoom{match.group(2)}.gt.freiburg" if match.group(1) else f"traj{match.group(2)}.gt.freiburg"
+
+
+def _index_of(path: Path, source: Path, number: int) -> int:
+    try:
+        return int(path.stem)
+    except ValueError:
+        raise DatasetError(f"{source}:{number}: image name {path.name!r} is not a frame index") from None
+
+
+class IclNuimSequence(BenchmarkSequence):
+    config: IclNuimConfig
+
+    def __init__(self, name, path, config, root: Path):
+        super().__init__(name, path, config)
+        self.root = root
+
+    def _read_frames(self):
+        assoc = self.path / self.config.association_file
+        indices, paths = [], []
+        if assoc.is_file():
+            for number, line in enumerate(assoc.read_text().splitlines(), start=1):
+                parts = line.split()
+                if not parts or parts[0].startswith("#"):
+                    continue
+                rgb = [i for i, p in enumerate(parts) if p.startswith("rgb/")]
+                if len(parts) != 4 or len(rgb) != 1 or rgb[0] == 0:
+                    raise DatasetError(f"{assoc}:{number}: expected 'idx depth/idx.png idx rgb/idx.png', got {line[:80]!r}")
+                try:
+                    indices.append(float(parts[rgb[0] - 1]))
+                except ValueError:
+                    raise DatasetError(f"{assoc}:{number}: frame index {parts[rgb[0] - 1]!r} is not a number") from None
+                paths.append(self.path / parts[rgb[0]])
+            missing = [p for p in paths if not p.is_file()]
+            if missing:
+                raise DatasetError(f"{missing[0]}: image listed in {assoc} not found ({len(missing)} missing)")
+        else:
+            images = list_images(self.path / "rgb")
+            keyed = sorted((_index_of(p, self.path / "rgb", 0), p) for p in images)
+            indices, paths = [float(k) for k, _ in keyed], [p for _, p in keyed]
+        return np.asarray(indices) / self.config.frame_rate_hz, paths
+
+    def ground_truth_file(self) -> Path:
+        name = ground_truth_name(self.name)
+        candidates = [self.path / name, self.root / "TrajectoryGT" / name]
+        for candidate in candidates:
+            if candidate.is_file():
+                return candidate
+        inside = sorted(self.path.glob("*.gt.freiburg"))
+        if len(inside) == 1:
+            return inside[0]
+        raise DatasetError(
+            f"{self.path}: ICL-NUIM ground truth not found; expected {candidates[0]} or {candidates[1]} "
+            f"('idx tx ty tz qx qy qz qw' per line)"
+        )
+
+    def _read_ground_truth(self):
+        traj = read_tum(self.ground_truth_file())
+        return traj.timestamps / self.config.frame_rate_hz, traj.camera_to_world
+
+
+class IclNuimDataset(BenchmarkDataset):
+    name = "icl-nuim"
+    config_class = IclNuimConfig
+    layout_help = ("<root>/living_room_trajK_frei_png/{rgb/*.png, associations.txt, livingRoomK.gt.freiburg} "
+                   "(office: trajK_frei_png/, trajK.gt.freiburg)")
+
+    def _discover(self):
+        found = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "rgb").is_dir()}
+        if (self.root / "rgb").is_dir():
+            found[self.root.name] = self.root
+        return found
+
+    def _make_sequence(self, name, path):
+        return IclNuimSequence(name, path, self.config, self.root)
