@@ -1,0 +1,94 @@
+"""Command line of ``scripts/finetune.py`` (and ``torchrun ... scripts/finetune.py``).
+
+Exit status: 0 done, 2 bad config / data / refused resume (the message says why), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import sys
+from pathlib import Path
+
+__all__ = ["build_parser", "cli"]
+
+USAGE = """examples:
+  python scripts/finetune.py --config configs/finetune.yaml --data-root data/tartanair --loops loops.db \\
+      --weights dpvo.pth --out runs/autoloop
+  python scripts/finetune.py --config configs/finetune.yaml ... --out runs/autoloop --resume
+  torchrun --nproc_per_node 2 scripts/finetune.py --config configs/finetune.yaml ...
+  python scripts/finetune.py --config configs/finetune_tiny.yaml --data-root demo_out/data \\
+      --loops demo_out/loops.db --out runs/tiny --set curriculum.kind=cosine
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description="Fine-tune DPVO with the loop-closure loss and the DDPG-set w_loop.",
+                                epilog=USAGE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", type=Path, default=None, help="YAML config (default: configs/finetune.yaml values)")
+    p.add_argument("--data-root", dest="data_roots", type=Path, action="append", default=None, metavar="DIR",
+                   help="dataset root with TartanAir-layout sequences (repeatable; overrides data_roots)")
+    p.add_argument("--loops", type=Path, default=None, metavar="FILE", help="loop database (overrides loops_db)")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="starting weights: upstream dpvo.pth or an AutoLoop checkpoint (default: random)")
+    p.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help="run folder (overrides out)")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps (overrides steps)")
+    p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its newest checkpoint")
+    p.add_argument("--force", action="store_true",
+                   help="with --resume: continue although the config or the data differ from the checkpoint's")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set optimizer.lr=1e-4 --set curriculum.kind=cosine (repeatable)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _config_from_args(args):
+    from autoloop.train.config import load_train_config
+
+    cfg = load_train_config(args.config, args.overrides)
+    changes = {}
+    if args.data_roots is not None:
+        changes["data_roots"] = list(args.data_roots)
+    for name in ("loops", "weights", "out", "steps"):
+        value = getattr(args, name)
+        if value is not None:
+            changes["loops_db" if name == "loops" else name] = value
+    if args.force:
+        changes["force_resume"] = True
+    if args.no_progress:
+        changes["logging"] = dataclasses.replace(cfg.logging, progress=False)
+    return dataclasses.replace(cfg, **changes)
+
+
+def _terminate_like_ctrl_c(signum, frame):
+    raise KeyboardInterrupt
+
+
+def cli(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from autoloop.config import ConfigError
+    from autoloop.model.checkpoint import CheckpointError
+    from autoloop.train.checkpoints import ResumeError
+    from autoloop.train.run import _sampling_api, main
+
+    _, DataError = _sampling_api()
+    if int(os.environ.get("RANK", "0")) == 0:
+        from autoloop.ops._backend import format_backend_info
+
+        print(format_backend_info(), flush=True)
+    signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
+    try:
+        cfg = _config_from_args(args)
+        main(cfg, resume=args.resume)
+    except (ConfigError, DataError, ResumeError, CheckpointError, FileNotFoundError) as err:
+        print(f"finetune: error: {err}", file=sys.stderr)
+        return 2
+    except ValueError as err:  # a dataclass check on a command-line value
+        print(f"finetune: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("finetune: interrupted; rerun with --resume to continue from the last checkpoint", file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,139 @@
+"""``main(cfg)``: a whole fine-tuning run (fresh or resumed), single process or under torchrun.
+
+Run folder ``cfg.out``::
+
+    config.yaml          the resolved config (self-contained: curriculum expanded)
+    metrics.jsonl        one JSON record per step (autoloop.train.metrics.RECORD_KEYS)
+    tensorboard/         TensorBoard scalars
+    checkpoints/step_NNNNNNN.pt   the newest ``checkpoint.keep`` checkpoints
+    model.pth            the newest weights alone: a plain DPVO state dict
+    data_summary.json    what each data filter kept
+
+Starting into a folder that already holds checkpoints without ``resume`` is refused (so a
+run is never overwritten by accident); ``resume`` with no checkpoint starts from step 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+from autoloop.config import save_config, to_dict
+from autoloop.train.checkpoints import ResumeError, config_differences, list_checkpoints, load_latest, save_checkpoint
+from autoloop.train.config import RESUME_FREE_KEYS, TrainConfig
+from autoloop.train.distributed import World, setup, teardown
+from autoloop.train.metrics import MetricsLog
+from autoloop.train.trainer import Trainer
+from autoloop.utils.io import atomic_write_text
+
+__all__ = ["main", "build_training_set", "ResumeError"]
+
+
+def _sampling_api():
+    """``(TrainingSet, DataError)`` of autoloop.sampling (or the trainer's interim stand-in)."""
+    try:
+        from autoloop.sampling import DataError, TrainingSet
+    except ImportError:  # pragma: no cover - until autoloop.sampling exports them
+        from autoloop.train._interim_sampling import DataError, TrainingSet
+    return TrainingSet, DataError
+
+
+def build_training_set(cfg: TrainConfig, world: World):
+    """The clip source of ``cfg`` (raises the sampler's ``DataError`` on bad data)."""
+    TrainingSet, DataError = _sampling_api()
+    if cfg.loops_db is None:
+        raise DataError("no loop database given (--loops FILE or loops_db in the config)")
+    if not cfg.data_roots:
+        raise DataError("no dataset root given (--data-root DIR or data_roots in the config)")
+    return TrainingSet.build([Path(r) for r in cfg.data_roots], Path(cfg.loops_db), cfg.sampling,
+                             rank=world.rank, world_size=world.world_size)
+
+
+def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str, log) -> Optional[Path]:
+    found = load_latest(run_dir)
+    if found is None:
+        return None
+    path, payload = found
+    training = payload["training"]
+    problems = config_differences(payload.get("config") or {}, to_dict(cfg), RESUME_FREE_KEYS)
+    if training.get("data_fingerprint") != fingerprint:
+        problems.append(f"data: the loop database or the sequences changed since {path.name} "
+                        f"(fingerprint {str(training.get('data_fingerprint'))[:12]}…, now {fingerprint[:12]}…)")
+    if int(training.get("clips_per_step", trainer.clips_per_step)) != trainer.clips_per_step:
+        problems.append(f"clips per step (accumulation x processes): checkpoint {training['clips_per_step']}, "
+                        f"now {trainer.clips_per_step}")
+    if problems:
+        text = f"resuming {path} with a different setup:\n  " + "\n  ".join(problems)
+        if not cfg.force_resume:
+            raise ResumeError(text + "\nrerun with the checkpoint's settings, or pass --force to resume anyway")
+        log(text + "\n(--force: resuming anyway)")
+    trainer.load_training_state(payload["state_dict"], training)
+    return path
+
+
+def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None) -> dict:
+    """Run (or resume) the fine-tuning ``cfg`` describes; returns a summary dict.
+
+    Args:
+        cfg: the config (``load_train_config``).
+        resume: continue from the newest checkpoint in ``cfg.out``.
+        training_set: a ready clip source (default: built from ``cfg``'s data and database).
+
+    Raises:
+        autoloop.sampling.DataError: unusable data (before any step).
+        ResumeError: ``cfg.out`` holds a run and ``resume`` is False, or the checkpoint's
+            config/data differ (without ``force_resume``).
+    """
+    world = setup(cfg.model.device)
+    try:
+        return _run(cfg, world, resume, training_set)
+    finally:
+        teardown(world)
+
+
+def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dict:
+    run_dir = Path(cfg.out)
+    say = (lambda text: print(text, flush=True)) if world.is_main else (lambda text: None)
+    if training_set is None:
+        training_set = build_training_set(cfg, world)
+    fingerprint = training_set.fingerprint()
+    resolved = dataclasses.replace(cfg, curriculum_file=None)
+    trainer = Trainer(resolved, world, training_set)
+    if resume:
+        path = _resume(trainer, resolved, run_dir, fingerprint, say)
+        say(f"resumed from {path} at step {trainer.step}" if path else f"--resume: no checkpoint in {run_dir}, starting at step 0")
+    elif list_checkpoints(run_dir):
+        raise ResumeError(f"{run_dir} already holds a run (checkpoints/); pass --resume to continue it "
+                          "or choose another --out")
+
+    if world.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(resolved, run_dir / "config.yaml")
+        atomic_write_text(run_dir / "data_summary.json", json.dumps(dict(training_set.summary), indent=2, default=str))
+        say(f"data: {json.dumps(dict(training_set.summary), default=str)}")
+        say(f"run: {run_dir} | {cfg.steps} steps x {trainer.clips_per_step} clips "
+            f"({world.world_size} process(es) on {world.device}) | start "
+            + (f"{cfg.weights}" if cfg.weights else f"random weights, {trainer.structure_only_steps} structure-only steps"))
+    log = MetricsLog(run_dir, trainer.step, cfg.steps, enabled=world.is_main,
+                     tensorboard=cfg.logging.tensorboard, progress=cfg.logging.progress)
+    config_dict = to_dict(resolved)
+    last_record: dict = {}
+    try:
+        while trainer.step < cfg.steps:
+            record = trainer.train_step(trainer.draw_clips())
+            log.write(record)
+            last_record = record
+            if record["skipped"]:
+                log.message(f"step {record['step']}: non-finite loss or gradient, step skipped "
+                            f"({trainer.skipped_total} so far)")
+            if world.is_main and (trainer.step % cfg.checkpoint.every == 0 or trainer.step == cfg.steps):
+                save_checkpoint(run_dir, trainer.step, trainer.module, config_dict,
+                                trainer.training_state(fingerprint), cfg.checkpoint.keep)
+    finally:
+        log.close()
+    summary = {"run_dir": str(run_dir), "steps": trainer.step, "skipped_steps": trainer.skipped_total,
+               "model": str(run_dir / "model.pth"), "last": last_record}
+    say(f"done: {json.dumps({k: v for k, v in summary.items() if k != 'last'})}")
+    return summary

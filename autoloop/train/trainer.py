@@ -1,0 +1,274 @@
+"""One fine-tuning step and the state that carries from step to step.
+
+Per optimiser step, on each process: draw ``accumulation`` clips, and for each run the
+training forward (``AutoLoopNet``), ``total_loss`` with the current ``w_loop`` and a backward
+of ``total / accumulation`` (gradients accumulate; under DDP they are averaged over the ranks
+on the last clip, so the update uses the mean gradient of all ``accumulation × world_size``
+clips); then clip the gradient norm, step AdamW and the schedule, and feed the controller.
+
+The clip stream is positional: clip ``k`` of the run (``k = (step·A + m)·W + rank`` for clip
+``m`` of the step on ``rank``) is sampled with a generator seeded from ``(seed, k)``, and the
+forward's own randomness (patch centres, depth initialisation, edge removal, correlation
+dropout) with another seeded from ``(seed, k)``. So a resumed run draws exactly the clips
+the uninterrupted one would, and one process with ``accumulation = 2`` sees the same clips
+in a step as two processes with ``accumulation = 1``.
+
+What the agent sees: after a step whose clips held loop pairs, the mean loop loss over
+those clips (summed and counted over all ranks), and progress ``(step + 1) / steps``. Plain
+clips (no loop pair) add nothing to it; a step without any loop clip, a skipped step and the
+structure-only warm-up do not call the agent at all, so ``w_loop`` stays as it was. Every rank
+holds an identical agent fed identical numbers; rank 0's next weight is broadcast and used
+everywhere, so the applied ``w_loop`` is the same on every rank even if floating-point
+agreed to differ, and rank 0's agent is the one checkpointed (all ranks load it on resume).
+
+A step whose loss (any clip, any rank) or gradient norm is not finite is skipped: no
+optimiser step, the agent untouched, the step counted in ``skipped_total``; the schedule
+still advances, so the learning rate stays a function of the step index.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import math
+import time
+from typing import Any, Mapping, Optional, Sequence
+
+import torch
+
+from autoloop.config import to_dict
+from autoloop.curriculum import build_controller
+from autoloop.losses.total import LoopTargets, total_loss
+from autoloop.model.network import AutoLoopNet
+from autoloop.train.checkpoints import capture_rng, model_state_dict, restore_rng
+from autoloop.train.config import TrainConfig
+from autoloop.train.distributed import World, all_reduce_sum, broadcast_floats
+
+__all__ = ["Trainer", "derived_seed", "build_model"]
+
+
+def derived_seed(seed: int, purpose: str, index: int) -> int:
+    """A 63-bit seed for the ``index``-th draw of ``purpose`` ("sample", "forward") of a run."""
+    digest = hashlib.sha256(f"autoloop-train:{int(seed)}:{purpose}:{int(index)}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
+
+
+def build_model(cfg: TrainConfig, device: torch.device) -> AutoLoopNet:
+    """``AutoLoopNet`` from ``cfg.weights`` (strict) or seeded random weights, on ``device``, in train mode."""
+    from autoloop.model.checkpoint import load_model
+
+    torch.manual_seed(cfg.seed)  # same random initialisation on every rank
+    model = AutoLoopNet()
+    if cfg.weights is not None:
+        model = load_model(cfg.weights, model=model)
+    return model.to(device).train()
+
+
+def _loop_targets(clip: Any, device: torch.device) -> LoopTargets:
+    """The clip's loop pairs as loss targets in clip units."""
+    if hasattr(clip, "loop_targets"):
+        targets = clip.loop_targets()
+    else:  # autoloop.sampling.clips.Clip: G_ab already in clip units
+        targets = LoopTargets(clip.loop_pairs, clip.loop_relative_gt, 1.0)
+    return LoopTargets(targets.pairs.to(device), targets.gt_rel.to(device), targets.clip_scale)
+
+
+def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+class Trainer:
+    """The model, optimiser, schedule and controller of a run, and :meth:`train_step`.
+
+    Args:
+        cfg: the run's config.
+        world: this process's place (``autoloop.train.distributed.setup``).
+        training_set: the clip source (``autoloop.sampling.TrainingSet``); only
+            :meth:`draw_clips` needs it.
+    """
+
+    def __init__(self, cfg: TrainConfig, world: World, training_set: Any = None) -> None:
+        self.cfg, self.world, self.training_set = cfg, world, training_set
+        self.device = world.device
+        self.module = build_model(cfg, self.device)
+        if world.distributed:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.model: torch.nn.Module = DistributedDataParallel(self.module, device_ids=ids)
+        else:
+            self.model = self.module
+        opt = cfg.optimizer
+        self.optimizer = torch.optim.AdamW(self.module.parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
+        if opt.schedule == "onecycle":
+            self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
+                self.optimizer, max_lr=opt.lr, total_steps=cfg.steps, pct_start=opt.pct_start,
+                anneal_strategy=opt.anneal_strategy, cycle_momentum=False, div_factor=opt.div_factor,
+                final_div_factor=opt.final_div_factor)
+        else:
+            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
+        self.controller = build_controller(cfg.curriculum, total_steps=cfg.steps, seed=cfg.seed)
+        self.w_loop = float(self.controller.weight)
+        self.structure_only_steps = cfg.model.structure_only_steps if cfg.weights is None else 0
+        self.step = 0
+        self.skipped_total = 0
+        self.last_generators: dict[str, torch.Tensor] = {}
+
+    # ------------------------------------------------------------------ clips
+    @property
+    def clips_per_step(self) -> int:
+        """Clips in one optimiser step over all ranks (the effective batch)."""
+        return self.cfg.accumulation * self.world.world_size
+
+    def clip_index(self, step: int, micro: int) -> int:
+        """Global index ``k`` of clip ``micro`` of ``step`` on this rank."""
+        return (step * self.cfg.accumulation + micro) * self.world.world_size + self.world.rank
+
+    def draw_clips(self, step: Optional[int] = None) -> list:
+        """This rank's clips of ``step`` (default: the next step)."""
+        step = self.step if step is None else step
+        clips = []
+        for micro in range(self.cfg.accumulation):
+            generator = torch.Generator().manual_seed(derived_seed(self.cfg.seed, "sample", self.clip_index(step, micro)))
+            clips.append(self.training_set.sample(generator))
+            self.last_generators["sample"] = generator.get_state()
+        return clips
+
+    def _forward_generator(self, index: int) -> torch.Generator:
+        generator = torch.Generator(device=self.device).manual_seed(derived_seed(self.cfg.seed, "forward", index))
+        return generator
+
+    # ------------------------------------------------------------------ the step
+    def train_step(self, clips: Sequence[Any]) -> dict[str, Any]:
+        """One optimiser step on this rank's ``clips``; returns the step's record (same on every rank)."""
+        cfg = self.cfg
+        if len(clips) != cfg.accumulation:
+            raise ValueError(f"train_step: expected {cfg.accumulation} clips (accumulation), got {len(clips)}")
+        t0 = time.perf_counter()
+        step = self.step
+        structure_only = step < self.structure_only_steps
+        w_loop = self.w_loop
+        lr = float(self.optimizer.param_groups[0]["lr"])
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+
+        flow = pose = total = loop_sum = 0.0
+        loop_clips = pairs = nonfinite = 0
+        for micro, clip in enumerate(clips):
+            last = micro == len(clips) - 1
+            sync = contextlib.nullcontext() if (last or not self.world.distributed) else self.model.no_sync()
+            with sync:
+                generator = self._forward_generator(self.clip_index(step, micro))
+                outputs = self.model(**_to_device(clip.batch(), self.device), iterations=cfg.model.iterations,
+                                     patches_per_image=cfg.model.patches_per_image,
+                                     structure_only=structure_only, generator=generator)
+                targets = None if structure_only else _loop_targets(clip, self.device)
+                terms = total_loss(outputs, targets, loop_weight=0.0 if structure_only else w_loop,
+                                   flow_weight=cfg.loss.flow_weight, pose_weight=cfg.loss.pose_weight,
+                                   delta=cfg.loss.loop_delta)
+                # the backward always runs, so every rank takes part in DDP's gradient reduction
+                (terms.total / len(clips)).backward()
+            values = [float(terms.flow.detach()), float(terms.pose.detach()), float(terms.total.detach()),
+                      float(terms.loop.detach())]
+            if not all(math.isfinite(v) for v in values):
+                nonfinite += 1
+            flow, pose, total = flow + values[0], pose + values[1], total + values[2]
+            pairs += terms.num_loop_pairs
+            if terms.num_loop_pairs > 0:
+                loop_clips += 1
+                loop_sum += values[3]
+
+        reduced = all_reduce_sum(self.world, [flow, pose, total, loop_sum, loop_clips, pairs, nonfinite])
+        n = self.clips_per_step
+        flow, pose, total, loop_sum = reduced[0] / n, reduced[1] / n, reduced[2] / n, reduced[3]
+        loop_clips, pairs, nonfinite = int(reduced[4]), int(reduced[5]), int(reduced[6])
+        loop_mean = loop_sum / loop_clips if loop_clips else 0.0
+
+        params = [p for p in self.module.parameters() if p.grad is not None]
+        if cfg.optimizer.grad_clip is not None:
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.optimizer.grad_clip))
+        else:
+            grad_norm = float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params])))
+        skipped = nonfinite > 0 or not math.isfinite(grad_norm)
+        if skipped:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped_total += 1
+        else:
+            self.optimizer.step()
+        self.scheduler.step()
+
+        agent_stepped = not skipped and not structure_only and loop_clips > 0
+        diagnostics: dict[str, Any] = {}
+        if agent_stepped:
+            progress = self.controller.progress_after(step)
+            extra = {"total_loss": total} if self.controller.needs_total_loss else {}
+            self.controller.step(loop_mean, progress, **extra)
+            diagnostics = self.controller.diagnostics
+            self.w_loop = broadcast_floats(self.world, [self.controller.weight])[0]
+        self.step += 1
+        return {
+            "step": step,
+            "loss": total,
+            "flow": flow,
+            "pose": pose,
+            "loop": loop_mean,
+            "w_loop": w_loop,
+            "next_w_loop": self.w_loop,
+            "lr": lr,
+            "grad_norm": grad_norm,
+            "skipped": int(skipped),
+            "skipped_total": self.skipped_total,
+            "structure_only": int(structure_only),
+            "clips": self.clips_per_step,
+            "loop_clips": loop_clips,
+            "loop_pairs_per_clip": pairs / self.clips_per_step,
+            "agent_stepped": int(agent_stepped),
+            "action": diagnostics.get("action"),
+            "noise": diagnostics.get("noise"),
+            "reward": diagnostics.get("reward"),
+            "critic_loss": diagnostics.get("critic_loss"),
+            "q_value": diagnostics.get("q_value"),
+            "step_time": time.perf_counter() - t0,
+        }
+
+    # ------------------------------------------------------------------ state
+    def training_state(self, data_fingerprint: str) -> dict[str, Any]:
+        """Everything besides the weights that an exact resume needs (plain containers)."""
+        return {
+            "step": self.step,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "controller": self.controller.state_dict(),
+            "w_loop": self.w_loop,
+            "skipped_total": self.skipped_total,
+            "structure_only_steps": self.structure_only_steps,
+            "clips_per_step": self.clips_per_step,
+            "world_size": self.world.world_size,
+            "rng": capture_rng(),
+            # the clip stream is positional (seeded from (seed, clip index)); the last
+            # sampler generator is kept for inspection, the index is what resumes it
+            "sampler": {"seed": self.cfg.seed, "next_clip": self.step * self.clips_per_step,
+                        "last_generator": self.last_generators.get("sample", torch.Generator().get_state())},
+            "data_fingerprint": data_fingerprint,
+        }
+
+    def load_training_state(self, state_dict: Mapping[str, torch.Tensor], training: Mapping[str, Any]) -> None:
+        """Restore weights and :meth:`training_state` (the inverse of a checkpoint)."""
+        from autoloop.model.checkpoint import load_state_dict_checked
+
+        load_state_dict_checked(self.module, state_dict, strict=True, source="checkpoint")
+        self.optimizer.load_state_dict(training["optimizer"])
+        self.scheduler.load_state_dict(training["scheduler"])
+        self.controller.load_state_dict(training["controller"])
+        self.w_loop = float(training["w_loop"])
+        self.skipped_total = int(training["skipped_total"])
+        self.structure_only_steps = int(training["structure_only_steps"])
+        self.step = int(training["step"])
+        restore_rng(training["rng"])
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        """The current plain DPVO state dict (CPU copies)."""
+        return model_state_dict(self.module)
+
+    def config_dict(self) -> dict[str, Any]:
+        return to_dict(self.cfg)

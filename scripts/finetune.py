@@ -1,0 +1,16 @@
+#!/usr/bin/env python
+"""Fine-tune DPVO with the loop-closure loss; ``w_loop`` set by the DDPG curriculum agent.
+
+    python scripts/finetune.py --config configs/finetune.yaml --data-root DATA --loops loops.db \
+        [--weights dpvo.pth] [--out RUN_DIR] [--steps N] [--resume [--force]] [--set KEY=VALUE ...]
+    torchrun --nproc_per_node 2 scripts/finetune.py --config ...      # data-parallel (gloo / NCCL)
+
+A thin wrapper over ``autoloop.train.main``; ``--help`` lists every option.
+"""
+
+import sys
+
+from autoloop.train.cli import cli
+
+if __name__ == "__main__":
+    sys.exit(cli())
