@@ -3,8 +3,15 @@
 ``LossTracker`` keeps the paper's EMA ``L_ema_i = alpha * L_ema_(i-1) + (1 - alpha) * |L_i|``
 (started at the first value seen, so there is no start-up transient from zero) and, for
 normalisation, a reference scale: the mean of ``|L|`` over the first ``reference_steps``
-values (the agent's ``learning_starts``), frozen from then on so that the critic's targets
-do not drift as the loss falls.
+*non-zero* values (the agent's ``learning_starts``), frozen from then on so that the critic's
+targets do not drift as the loss falls.
+
+Zeros do not count towards the scale: a loop loss of exactly 0 is what a clip without loop
+pairs gives, i.e. no measurement of the loss's size. Counting them (as an earlier version
+did) let a run that starts with plain clips freeze the scale at ``(few values) / 64`` -- a
+tiny number that blows the normalised state and rewards up by orders of magnitude for the
+rest of the run. The trainer never passes such steps (``autoloop.train.trainer``: steps
+without loop pairs do not call the agent); the tracker is robust to them anyway.
 
 Rewards, as stored in a transition (s_i, a_i, r_i, s_(i+1)); they are read from the loss
 measured *after* action a_i was applied, so that they can depend on the action:
@@ -42,12 +49,12 @@ class LossTracker:
 
     Args:
         alpha: weight of the previous average, in [0, 1).
-        reference_steps: number of values whose mean ``|x|`` becomes the frozen scale
-            (values keep being added while they are all zero).
+        reference_steps: number of non-zero values whose mean ``|x|`` becomes the frozen
+            scale (zeros are skipped).
 
     Attributes:
         ema: the current average (None before the first update).
-        abs_sum, count: sum of ``|x|`` and number of values that went into the scale.
+        abs_sum, count: sum of ``|x|`` and number of (non-zero) values that went into the scale.
     """
 
     def __init__(self, alpha: float, reference_steps: int = 64) -> None:
@@ -63,16 +70,15 @@ class LossTracker:
         """Fold in ``|x|`` and return the new EMA."""
         x = abs(float(x))
         self.ema = x if self.ema is None else self.alpha * self.ema + (1.0 - self.alpha) * x
-        if self.count < self.reference_steps or self.abs_sum == 0.0:
+        if x > 0.0 and self.count < self.reference_steps:  # zeros carry no scale information
             self.abs_sum += x
             self.count += 1
         return self.ema
 
     @property
     def scale(self) -> float:
-        """Mean ``|x|`` of the reference values (1.0 while it is zero or nothing was seen)."""
-        mean = self.abs_sum / self.count if self.count else 0.0
-        return mean if mean > 0.0 else 1.0
+        """Mean ``|x|`` of the non-zero reference values (1.0 before the first non-zero value)."""
+        return self.abs_sum / self.count if self.count else 1.0
 
     def state_dict(self) -> dict[str, Any]:
         return {"alpha": self.alpha, "ema": self.ema, "abs_sum": self.abs_sum, "count": self.count}
