@@ -1,0 +1,110 @@
+"""``scripts/plot_training.py RUN_DIR``: the loss curves and ``w_loop`` over the steps of a run.
+
+One PNG (``RUN_DIR/training.png`` unless ``--out``): top, the total loss and its weighted
+terms (``flow_weight·L_flow``, ``pose_weight·L_pose``, ``w_loop·L_loop``) on a log axis, with
+a moving average over ``--smooth`` steps; middle, the raw loop loss; bottom, ``w_loop`` at
+each step (the paper's figure of the weight during fine-tuning), the agent's policy mean
+when it acted, and the learning rate on a second axis. Skipped steps are marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from autoloop.train.metrics import read_metrics
+
+__all__ = ["plot_run", "main"]
+
+
+def _series(records, key):
+    return np.array([np.nan if r.get(key) is None else float(r[key]) for r in records], dtype=float)
+
+
+def _smooth(values: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(values) < window:
+        return values
+    out = np.full_like(values, np.nan)
+    for i in range(len(values)):
+        chunk = values[max(0, i - window + 1): i + 1]
+        chunk = chunk[np.isfinite(chunk)]
+        out[i] = chunk.mean() if chunk.size else np.nan
+    return out
+
+
+def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 20) -> Path:
+    """Write the training figure of ``run_dir``; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import yaml
+
+    run_dir = Path(run_dir)
+    records = read_metrics(run_dir)
+    if not records:
+        raise ValueError(f"{run_dir / 'metrics.jsonl'}: no step recorded yet")
+    weights = {"flow_weight": 0.1, "pose_weight": 10.0}
+    config_path = run_dir / "config.yaml"
+    if config_path.is_file():
+        weights.update((yaml.safe_load(config_path.read_text()) or {}).get("loss", {}))
+    steps = _series(records, "step")
+    w_loop = _series(records, "w_loop")
+    terms = {
+        "total": _series(records, "loss"),
+        f"{weights['flow_weight']:g}·flow": weights["flow_weight"] * _series(records, "flow"),
+        f"{weights['pose_weight']:g}·pose": weights["pose_weight"] * _series(records, "pose"),
+        "w_loop·loop": w_loop * _series(records, "loop"),
+    }
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1.2]})
+    for (name, values), colour in zip(terms.items(), ["black", "tab:blue", "tab:green", "tab:red"]):
+        positive = np.where(values > 0, values, np.nan)
+        axes[0].plot(steps, positive, color=colour, alpha=0.25, linewidth=0.8)
+        axes[0].plot(steps, _smooth(positive, smooth), color=colour, label=name, linewidth=1.6)
+    if np.isfinite(terms["total"]).any() and (terms["total"] > 0).any():
+        axes[0].set_yscale("log")
+    skipped = steps[_series(records, "skipped") > 0]
+    for s in skipped:
+        axes[0].axvline(s, color="orange", alpha=0.5, linewidth=0.8)
+    axes[0].set_ylabel("loss (weighted terms)")
+    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[0].set_title(f"{run_dir.name}: {len(records)} steps" + (f", {len(skipped)} skipped" if len(skipped) else ""))
+
+    loop = _series(records, "loop")
+    loop_steps = _series(records, "loop_clips") > 0
+    axes[1].plot(steps[loop_steps], loop[loop_steps], ".", color="tab:red", alpha=0.35, markersize=3)
+    axes[1].plot(steps[loop_steps], _smooth(loop[loop_steps], smooth), color="tab:red", label="L_loop (loop clips)")
+    axes[1].set_ylabel("loop loss")
+    axes[1].legend(loc="upper right", fontsize=8)
+
+    axes[2].step(steps, w_loop, where="post", color="tab:purple", label="w_loop applied")
+    axes[2].set_ylabel("w_loop")
+    axes[2].set_xlabel("step")
+    lr_axis = axes[2].twinx()
+    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label="learning rate")
+    lr_axis.set_ylabel("lr", color="gray")
+    handles = axes[2].get_legend_handles_labels()[0] + lr_axis.get_legend_handles_labels()[0]
+    axes[2].legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
+    fig.tight_layout()
+    out = Path(out) if out is not None else run_dir / "training.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description="Plot the loss curves and w_loop of a fine-tuning run.")
+    p.add_argument("run_dir", type=Path, help="run folder holding metrics.jsonl")
+    p.add_argument("--out", type=Path, default=None, help="PNG path (default RUN_DIR/training.png)")
+    p.add_argument("--smooth", type=int, default=20, help="moving-average window in steps (default 20)")
+    args = p.parse_args(argv)
+    try:
+        path = plot_run(args.run_dir, args.out, args.smooth)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"plot_training: error: {err}")
+        return 2
+    print(path)
+    return 0
