@@ -21,4 +21,6 @@ trajectory_up: format
 texture_density: 80.0
 max_texels: 32000000
 png_compression: 1
+layout: tartanair     # tartanair | kitti | euroc | tum | icl-nuim (a benchmark's own on-disk layout)
+sequence_name: null   # null = default folder name (tartanair: <world>_<path>_<index>; others: the benchmark's i-th sequence)
 overwrite: false

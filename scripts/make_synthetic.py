@@ -1,7 +1,11 @@
 #!/usr/bin/env python
-"""Render synthetic loop scenes in the TartanAir layout (image_left/, depth_left/, pose_left.txt).
+"""Render synthetic loop scenes in the TartanAir layout (image_left/, depth_left/, pose_left.txt)
+or in a benchmark's own layout (--layout kitti|euroc|tum|icl-nuim), with depth in depth_autoloop/.
 
     python scripts/make_synthetic.py --out DIR --frames 300
+    python scripts/make_synthetic.py --out DIR --layout euroc --width 376 --height 240 --frames 200 \\
+        --trajectory ../shared/data/trajectories/euroc/V1_01_easy/open_vins/V1_01_easy_original.txt \\
+        --trajectory-format tum --trajectory-stride 10 --trajectory-up +z
     python scripts/make_synthetic.py --out DIR --config configs/synthetic.yaml --num-sequences 8 --world mixed --path mixed
     python scripts/make_synthetic.py --out DIR --trajectory ../shared/data/trajectories/kitti/00/00.txt \\
         --trajectory-format kitti --trajectory-stride 5 --frames 400 --world street --trajectory-extent 80
@@ -23,7 +27,7 @@ _FIELDS = {
     "num_sequences": int, "frames": int, "width": int, "height": int, "seed": int, "world": str, "path": str,
     "speed": float, "laps": int, "camera_height": float, "clearance": float, "wobble": float,
     "trajectory_format": str, "trajectory_stride": int, "trajectory_extent": float, "trajectory_up": str,
-    "texture_density": float, "max_texels": int, "png_compression": int,
+    "texture_density": float, "max_texels": int, "png_compression": int, "layout": str, "sequence_name": str,
 }
 
 

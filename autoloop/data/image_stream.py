@@ -35,6 +35,8 @@ __all__ = [
     "read_image",
     "iter_video",
     "ImagePreprocessor",
+    "distort_normalized",
+    "undistort_normalized",
 ]
 
 #: File name endings accepted as images by :func:`list_images` (case-insensitive).
@@ -207,6 +209,57 @@ def iter_video(path: str | Path, stride: int = 1) -> Iterator[tuple[float, np.nd
             index += 1
     finally:
         capture.release()
+
+
+def _coefficients(distortion: np.ndarray) -> np.ndarray:
+    d = np.zeros(14)
+    d[: len(distortion)] = distortion
+    return d
+
+
+def distort_normalized(x: np.ndarray, y: np.ndarray, distortion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's lens model on normalised coordinates: undistorted ``(x, y)`` -> distorted.
+
+    ``[k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4]`` (rational radial, tangential, thin prism; the tilt
+    terms of 14 coefficients are not supported and must be 0).
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tx, ty = _coefficients(distortion)
+    if tx or ty:
+        raise ValueError("distort_normalized: tilted-sensor coefficients (tau_x, tau_y) are not supported")
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r2 * r2
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r2 * r2
+    return xd, yd
+
+
+def undistort_normalized(xd: np.ndarray, yd: np.ndarray, distortion: np.ndarray, iterations: int = 200,
+                         tolerance: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`distort_normalized` by Newton's method (numerical 2x2 Jacobian).
+
+    Raises:
+        ValueError: some point did not converge to ``tolerance`` (distortion too strong there).
+    """
+    xd = np.asarray(xd, dtype=np.float64)
+    yd = np.asarray(yd, dtype=np.float64)
+    x, y = xd.copy(), yd.copy()
+    h = 1e-7
+    for _ in range(iterations):
+        fx_, fy_ = distort_normalized(x, y, distortion)
+        ex, ey = fx_ - xd, fy_ - yd
+        if max(np.abs(ex).max(initial=0), np.abs(ey).max(initial=0)) < tolerance:
+            break
+        ax, ay = distort_normalized(x + h, y, distortion)
+        bx, by = distort_normalized(x, y + h, distortion)
+        j11, j21, j12, j22 = (ax - fx_) / h, (ay - fy_) / h, (bx - fx_) / h, (by - fy_) / h
+        det = j11 * j22 - j12 * j21
+        x = x - (j22 * ex - j12 * ey) / det
+        y = y - (-j21 * ex + j11 * ey) / det
+    fx_, fy_ = distort_normalized(x, y, distortion)
+    worst = max(np.abs(fx_ - xd).max(initial=0), np.abs(fy_ - yd).max(initial=0))
+    if not np.isfinite(worst) or worst > 1e3 * tolerance:
+        raise ValueError(f"undistort_normalized: no convergence (residual {worst:.3g}); distortion too strong")
+    return x, y
 
 
 class ImagePreprocessor:

@@ -14,3 +14,4 @@ depth_folder: depth_autoloop  # side folder of <image stem>.npy z-depth (generat
 association_max_diff: 0.01    # s; frames and GT carry the same frame indices
 frame_rate_hz: 30.0       # timestamps = frame index / 30 (the dataset has no clock)
 association_file: associations.txt  # 'idx depth/idx.png idx rgb/idx.png'; without it rgb/*.png in numeric order
+ground_truth_flip_y: true  # reflect y of world and camera: the files keep POV-Ray's y-up camera (published fy = -480); with it fy = +480

@@ -15,11 +15,17 @@ the sequence folder or in ``<root>/TrajectoryGT/``)::
   Both become seconds as ``index / frame_rate_hz`` (30 Hz, the nominal rate), so frames and
   ground truth match exactly by index.
 * Ground truth: TUM layout, camera-to-world, metres, quaternion scalar last.
-* Calibration: the published ICL-NUIM intrinsics ``fx = 481.20, fy = -480.00, cx = 319.50,
-  cy = 239.50`` (640x480, no distortion). The negative fy belongs to the POV-Ray renderer's
-  y-up camera; the ``.gt.freiburg`` poses use the usual y-down camera axes, for which the
-  image rows grow with +y, so the file this reader uses (configs/eval/calib/icl_nuim.txt,
-  the file DPVO's ``evaluate_icl_nuim.py`` points to but never committed) holds ``fy = +480``.
+* Calibration and the fy sign: ICL-NUIM publishes ``fx = 481.20, fy = -480.00, cx = 319.50,
+  cy = 239.50`` (640x480, no distortion). The negative fy is the POV-Ray renderer's camera:
+  x right, **y up**, z forward, so image rows grow with -y. The ``.gt.freiburg`` poses keep that
+  camera frame: their frame-to-frame motions equal those of the POV-Ray render commands
+  without any axis flip (checked on office kt0 against the living-room kt0 commands: 3.8 mm
+  mean difference over 20-frame steps without a flip, 78 mm with y flipped). The project's
+  camera is y-down with fy > 0, so with ``ground_truth_flip_y`` (default) this reader reflects
+  the y axis of world and camera, ``C -> F C F`` with ``F = diag(1, -1, 1)`` (a proper rotation
+  again), and uses ``fy = +480`` (configs/eval/calib/icl_nuim.txt, the file DPVO's
+  ``evaluate_icl_nuim.py`` points to but never committed). The reflection is an isometry, so
+  the ATE after Sim(3) alignment is the same as with the file's own poses and fy = -480.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from autoloop.data.benchmarks.base import BenchmarkDataset, BenchmarkSequence, E
 from autoloop.data.image_stream import list_images
 from autoloop.data.trajectory_io import DatasetError, read_tum
 
-__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name"]
+__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name", "flip_y"]
 
 ICL_SEQUENCES = ([f"living_room_traj{k}_frei_png" for k in range(4)] + [f"traj{k}_frei_png" for k in range(4)])
 
@@ -50,6 +56,9 @@ class IclNuimConfig(EvalDatasetConfig):
     frame_rate_hz: float = 30.0
     #: association file in the sequence folder (used when present).
     association_file: str = "associations.txt"
+    #: reflect y of world and camera (C -> F C F): the files' y-up camera becomes the project's
+    #: y-down camera that goes with fy = +480 (see the module docstring).
+    ground_truth_flip_y: bool = True
 
     def __post_init__(self):
         super().__post_init__()
@@ -63,6 +72,14 @@ def ground_truth_name(sequence: str) -> str:
     if match is None:
         return f"{sequence}.gt.freiburg"
     return f"livingRoom{match.group(2)}.gt.freiburg" if match.group(1) else f"traj{match.group(2)}.gt.freiburg"
+
+
+def flip_y(camera_to_world: np.ndarray) -> np.ndarray:
+    """``(N, 7)`` poses ``C -> F C F``, ``F = diag(1, -1, 1)``: ``t -> (tx, -ty, tz)``,
+    ``R -> F R F`` (quaternion ``(-qx, qy, -qz, qw)``; its own inverse)."""
+    out = np.asarray(camera_to_world, dtype=np.float64).copy()
+    out[:, [1, 3, 5]] *= -1.0
+    return out
 
 
 def _index_of(path: Path, source: Path, number: int) -> int:
@@ -120,7 +137,10 @@ class IclNuimSequence(BenchmarkSequence):
 
     def _read_ground_truth(self):
         traj = read_tum(self.ground_truth_file())
-        return traj.timestamps / self.config.frame_rate_hz, traj.camera_to_world
+        poses = traj.camera_to_world
+        if self.config.ground_truth_flip_y:
+            poses = flip_y(poses)
+        return traj.timestamps / self.config.frame_rate_hz, poses
 
 
 class IclNuimDataset(BenchmarkDataset):

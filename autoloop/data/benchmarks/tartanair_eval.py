@@ -113,11 +113,20 @@ class TartanAirEvalDataset(BenchmarkDataset):
 
     def __init__(self, root, config=None):
         super().__init__(root, config)
-        if not self.config.sequences:
+        self._split_default = not self.config.sequences
+        if self._split_default:
             default = VALIDATION_SEQUENCES if self.config.split == "validation" else TEST_SEQUENCES
             import dataclasses
 
             self.config = dataclasses.replace(self.config, sequences=list(default))
+
+    def sequence_names(self) -> list[str]:
+        """As the base class; but when ``sequences`` was left empty and the root holds none of
+        the split's trajectories (e.g. generated scenes), every sequence found."""
+        found = self.found()
+        if self._split_default and found and not any(n in found for n in self.config.sequences):
+            return list(found)
+        return super().sequence_names()
 
     def _mono(self) -> Path:
         return self.root / "mono" if (self.root / "mono").is_dir() else self.root

@@ -84,6 +84,14 @@ class SyntheticConfig:
     max_texels: int = 32_000_000
     #: PNG compression level 0-9 (1: fast, about 25 % smaller than 0).
     png_compression: int = 1
+    #: on-disk layout: 'tartanair' (image_left/, depth_left/, pose_left.txt) or a benchmark's own
+    #: layout, 'kitti', 'euroc', 'tum', 'icl-nuim' (see autoloop/data/synthetic/layouts.py), read by
+    #: autoloop.data.benchmarks; intrinsics are then the benchmark's, scaled to width x height.
+    layout: Literal["tartanair", "kitti", "euroc", "tum", "icl-nuim"] = "tartanair"
+    #: folder name of the sequence (only with num_sequences 1); None = the default: tartanair
+    #: '<world>_<path>_<index:03d>', otherwise the benchmark's index-th sequence name (KITTI '00',
+    #: EuRoC 'MH_01_easy', TUM 'rgbd_dataset_freiburg1_xyz', ICL-NUIM 'living_room_traj0_frei_png').
+    sequence_name: Optional[str] = None
     #: replace existing sequences whose stored config differs (otherwise that is an error);
     #: sequences with the same config are always skipped, so an interrupted run resumes.
     overwrite: bool = False
@@ -107,6 +115,10 @@ class SyntheticConfig:
             (1 <= self.texture_density <= 1000, f"texture_density must be in [1, 1000], got {self.texture_density}"),
             (self.max_texels >= 1 << 16, f"max_texels must be >= 65536, got {self.max_texels}"),
             (0 <= self.png_compression <= 9, f"png_compression must be in 0..9, got {self.png_compression}"),
+            (self.sequence_name is None or self.num_sequences == 1,
+             f"sequence_name names one sequence; it needs num_sequences 1, got {self.num_sequences}"),
+            (self.sequence_name is None or (self.sequence_name.strip("/") != "" and ".." not in self.sequence_name),
+             f"sequence_name must be a relative folder name, got {self.sequence_name!r}"),
         ]
         for ok, message in checks:
             if not ok:

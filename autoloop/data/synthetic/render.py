@@ -13,6 +13,11 @@ the z-depth along the optical axis (what TartanAir stores), not the ray length.
    from the pixel footprint on the surface (``t / (f sqrt|d . n|)`` metres with the un-normalised
    direction d), and the colour is a trilinear atlas lookup times the face's fixed shade factor.
    Nothing depends on the viewing direction except which texels a pixel covers.
+
+With ``distortion`` (OpenCV coefficients) pixel (col, row) instead casts the ray of the
+undistorted normalised point that the lens model maps onto it, so the image is what a camera with
+that lens sees (the benchmarks' raw, distorted images); obstacle rectangles are then found by
+mapping their normalised bounding boxes through the lens model.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from autoloop.data.synthetic.textures import MIP_LEVELS, TextureAtlas
 from autoloop.data.synthetic.world import FaceTable, World
+from autoloop.data.image_stream import distort_normalized, undistort_normalized
 from autoloop.data.trajectory_io import quaternion_to_matrix
 
 __all__ = ["Renderer"]
@@ -56,15 +62,25 @@ class Renderer:
         intrinsics: ``(fx, fy, cx, cy)``.
         threads: horizontal bands rendered in parallel (NumPy and OpenCV release the GIL); the
             result does not depend on it.
+        distortion: OpenCV lens coefficients ``[k1 k2 p1 p2 [k3 ...]]`` of the rendered image, or None
+            (pinhole). The returned depth is then the z-depth along each pixel's (distorted) ray.
     """
 
     def __init__(self, world: World, faces: FaceTable, atlas: TextureAtlas, width: int, height: int,
-                 intrinsics: tuple[float, float, float, float], threads: int = 2):
+                 intrinsics: tuple[float, float, float, float], threads: int = 2,
+                 distortion: np.ndarray | None = None):
         self.world, self.faces, self.atlas = world, faces, atlas
         self.width, self.height = int(width), int(height)
         self.fx, self.fy, self.cx, self.cy = (float(v) for v in intrinsics)
         cols, rows = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-        self._rays = np.stack([(cols - self.cx) / self.fx, (rows - self.cy) / self.fy, np.ones_like(cols)])
+        xn, yn = (cols - self.cx) / self.fx, (rows - self.cy) / self.fy
+        self.distortion = None
+        if distortion is not None and np.any(np.asarray(distortion) != 0):
+            self.distortion = np.asarray(distortion, dtype=np.float64)
+            xn, yn = undistort_normalized(xn, yn, self.distortion)
+            margin = 0.02
+            self._normalized_range = (xn.min() - margin, xn.max() + margin, yn.min() - margin, yn.max() + margin)
+        self._rays = np.stack([xn, yn, np.ones_like(cols)])
         self._rays = self._rays.reshape(3, -1).astype(np.float32)  # (3, H*W), z = 1
         self._focal = math.sqrt(self.fx * self.fy)
 
@@ -128,12 +144,40 @@ class Renderer:
         vmin = np.where(valid, v, big).min(1)
         vmax = np.where(valid, v, -big).max(1)
         zmin = np.where(valid, points[..., 2], np.inf).min(1)
+        if self.distortion is not None:
+            umin, umax, vmin, vmax = self._distorted_bounds(umin, umax, vmin, vmax)
         rects = np.stack([
             np.clip(np.floor(umin) - 1, 0, self.width), np.clip(np.ceil(umax) + 2, 0, self.width),
             np.clip(np.floor(vmin) - 1, 0, self.height), np.clip(np.ceil(vmax) + 2, 0, self.height),
         ], -1).astype(np.int64)
         rects[~valid.any(1)] = 0
         return rects, zmin
+
+    def _distorted_bounds(self, umin, umax, vmin, vmax, samples: int = 33):
+        """Pinhole pixel bounds -> bounds of the same normalised boxes seen through the lens.
+
+        Each box is clipped to the normalised range the image's rays cover, its boundary sampled
+        and mapped through the lens model; the lens maps the box's boundary onto the boundary of
+        its image there, so the samples' bounds (plus the caller's margin) bound the region.
+        """
+        x_lo, x_hi, y_lo, y_hi = self._normalized_range
+        x0 = np.clip((umin - self.cx) / self.fx, x_lo, x_hi)
+        x1 = np.clip((umax - self.cx) / self.fx, x_lo, x_hi)
+        y0 = np.clip((vmin - self.cy) / self.fy, y_lo, y_hi)
+        y1 = np.clip((vmax - self.cy) / self.fy, y_lo, y_hi)
+        empty = (x1 <= x0) | (y1 <= y0) | (umin > umax)
+        s = np.linspace(0.0, 1.0, samples)[None]
+        xs = np.concatenate([x0[:, None] + (x1 - x0)[:, None] * s, x0[:, None].repeat(samples, 1),
+                             x1[:, None].repeat(samples, 1), x0[:, None] + (x1 - x0)[:, None] * s], 1)
+        ys = np.concatenate([y0[:, None].repeat(samples, 1), y0[:, None] + (y1 - y0)[:, None] * s,
+                             y0[:, None] + (y1 - y0)[:, None] * s, y1[:, None].repeat(samples, 1)], 1)
+        xd, yd = distort_normalized(xs, ys, self.distortion)
+        u, v = self.fx * xd + self.cx, self.fy * yd + self.cy
+        big = 1e9
+        umin_d, umax_d = u.min(1) - 1, u.max(1) + 1
+        vmin_d, vmax_d = v.min(1) - 1, v.max(1) + 1
+        umin_d[empty], umax_d[empty], vmin_d[empty], vmax_d[empty] = big, -big, big, -big
+        return umin_d, umax_d, vmin_d, vmax_d
 
     def _intersect(self, d: np.ndarray, origin: np.ndarray, rects: np.ndarray, zmin: np.ndarray, row0: int):
         """Depth ``(h, W)`` float32 and face id ``(h, W)`` int32 of the band of rays ``d`` ``(3, h, W)``

@@ -29,6 +29,7 @@ import yaml
 
 from autoloop.config import to_dict
 from autoloop.data.synthetic.config import WORLD_MIN_BLOCK, SyntheticConfig
+from autoloop.data.synthetic.layouts import NATIVE_CAMERAS, default_sequence_name, layout_calibration, write_layout
 from autoloop.data.synthetic.paths import fit_trajectory, generate_path
 from autoloop.data.synthetic.render import Renderer
 from autoloop.data.synthetic.textures import TextureAtlas, build_atlas, faces_worth_tiling
@@ -74,8 +75,18 @@ class Scene:
 
 
 def sequence_name(cfg: SyntheticConfig, index: int) -> str:
-    """Folder name of sequence ``index``: ``<world>_<path>_<index:03d>``."""
+    """Folder name of sequence ``index``: ``cfg.sequence_name``, else ``<world>_<path>_<index:03d>``
+    (TartanAir layout) or the benchmark's ``index``-th sequence name (other layouts)."""
+    if cfg.sequence_name is not None:
+        return cfg.sequence_name
+    if cfg.layout != "tartanair":
+        return default_sequence_name(cfg.layout, index)
     return f"{cfg.world_for(index)}_{cfg.path_for(index)}_{index:03d}"
+
+
+def _sequence_folder(out_dir: Path, cfg: SyntheticConfig, name: str) -> Path:
+    """Where a sequence lives: ``<out>/<name>``, for KITTI ``<out>/sequences/<name>``."""
+    return out_dir / "sequences" / name if cfg.layout == "kitti" else out_dir / name
 
 
 def _trajectory_poses(cfg: SyntheticConfig) -> np.ndarray:
@@ -103,7 +114,10 @@ def plan_scene(cfg: SyntheticConfig, index: int) -> Scene:
                               clearance, cfg.wobble, np.random.default_rng([cfg.seed, index, 0]),
                               WORLD_MIN_BLOCK[world_kind])
     world = build_world(world_kind, poses, clearance, np.random.default_rng([cfg.seed, index, 1]))
-    intrinsics = scaled_intrinsics(cfg.width, cfg.height)
+    if cfg.layout == "tartanair":
+        intrinsics = scaled_intrinsics(cfg.width, cfg.height)
+    else:
+        intrinsics = tuple(float(v) for v in layout_calibration(cfg.layout, cfg.width, cfg.height).intrinsics)
     focal = float(np.sqrt(intrinsics[0] * intrinsics[1]))
     max_density = cfg.texture_density * cfg.width / 640.0
     untiled = world.faces(np.random.default_rng([cfg.seed, index, 2]), tile_size=math.inf)
@@ -180,7 +194,10 @@ def generate_sequence(out_dir: str | Path, cfg: SyntheticConfig, index: int, pro
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = sequence_name(cfg, index)
-    final = out_dir / name
+    final = _sequence_folder(out_dir, cfg, name)
+    parent = final.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    leaf = final.name
     if final.exists():
         if _existing_matches(final, cfg, index):
             return final
@@ -189,16 +206,26 @@ def generate_sequence(out_dir: str | Path, cfg: SyntheticConfig, index: int, pro
                 f"{final}: exists but was not made with this config (see its {META_FILE}); "
                 f"choose another output folder or pass --overwrite"
             )
-    for stale in out_dir.glob(f".{name}.tmp-*"):
+    for stale in parent.glob(f".{leaf}.tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)
-    tmp = out_dir / f".{name}.tmp-{os.getpid()}"
+    tmp = parent / f".{leaf}.tmp-{os.getpid()}"
     try:
         scene = plan_scene(cfg, index)
-        write_scene(scene, tmp, cfg.png_compression, progress)
+        if cfg.layout == "tartanair":
+            write_scene(scene, tmp, cfg.png_compression, progress)
+            if (cfg.width, cfg.height) != NATIVE_CAMERAS["tartanair"][0]:
+                # the evaluation reader's config holds the 640x480 camera: say what was rendered
+                (tmp / "autoloop_calibration.txt").write_text(
+                    "# AutoLoop synthetic data: TartanAir's camera scaled to the rendered size\n"
+                    + layout_calibration("tartanair", cfg.width, cfg.height).to_text())
+        else:
+            tmp.mkdir()
+            write_layout(scene, cfg.layout, tmp, cfg.width, cfg.height, cfg.png_compression, progress,
+                         kitti_poses_file=out_dir / "poses" / f"{name}.txt")
         # plain writes are enough inside the temporary folder: the rename below is the atomic step
         (tmp / META_FILE).write_text(yaml.safe_dump(_meta(cfg, index, len(scene.camera_to_world)), sort_keys=False))
         if final.exists():
-            old = out_dir / f".{name}.old-{os.getpid()}"
+            old = parent / f".{leaf}.old-{os.getpid()}"
             os.replace(final, old)
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)
