@@ -213,11 +213,12 @@ def csv_text(run: RunResult) -> str:
     return buf.getvalue()
 
 
-def write_results(run: RunResult, out_dir: str | Path) -> dict[str, Path]:
+def write_results(run: RunResult, out_dir: str | Path,
+                  methods: tuple[str, ...] = ("DPVO", "AutoLoop")) -> dict[str, Path]:
     """Write ``results.json``, ``results.csv`` and ``results.md`` into ``out_dir`` (atomically)."""
     out_dir = Path(out_dir)
     paths = {"json": out_dir / "results.json", "csv": out_dir / "results.csv", "markdown": out_dir / "results.md"}
     atomic_write_text(paths["json"], json.dumps(run.to_dict(), indent=2, default=str) + "\n")
     atomic_write_text(paths["csv"], csv_text(run))
-    atomic_write_text(paths["markdown"], markdown_table(run))
+    atomic_write_text(paths["markdown"], markdown_table(run, methods))
     return paths

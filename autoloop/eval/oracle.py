@@ -1,0 +1,121 @@
+"""The ground-truth oracle update for a benchmark sequence (``eval.py --oracle``, generated data only).
+
+The oracle replaces the network's update: it moves every patch onto its reprojection from
+ground-truth depth and poses. Its truth must not pass through the reader under test, or the run
+would reproduce whatever the reader says (an EuRoC reader that forgot the camera extrinsics
+would still score zero). So, when the generator wrote them, the truth comes from the depth side
+folder itself, keyed by image name and independent of the reader's timestamps, calibration
+and ground-truth parsing:
+
+* ``<depth_folder>/<image stem>.npy``: z-depth (m) of the undistorted image (the reader crops it);
+* ``<depth_folder>/camera_to_world.txt``: ``<image stem> tx ty tz qx qy qz qw`` per image, the
+  renderer's camera pose (camera axes, any world frame);
+* ``<depth_folder>/intrinsics.txt``: ``fx fy cx cy`` of the undistorted image before the crop.
+
+Then a near-zero ATE needs the reader's frame timestamps, ground-truth timestamps, ground-truth
+frame and calibration to agree with the renderer. Without those two files the oracle falls back to
+the reader's ground truth (associated to the frames by timestamp) and intrinsics, and says so:
+that still tests VO + metric, but not the reader.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from autoloop.data.trajectory_io import DatasetError
+
+__all__ = ["OracleTruth", "oracle_truth", "oracle_for_sequence", "read_stem_poses"]
+
+POSES_FILE = "camera_to_world.txt"
+INTRINSICS_FILE = "intrinsics.txt"
+
+
+class OracleTruth:
+    """Depths ``(N, H, W)``, camera_to_world rows ``(N, 7)`` and intrinsics ``(4,)`` of the tracked frames."""
+
+    def __init__(self, depths: np.ndarray, camera_to_world: np.ndarray, intrinsics: np.ndarray, source: str):
+        self.depths = depths
+        self.camera_to_world = camera_to_world
+        self.intrinsics = intrinsics
+        self.source = source
+
+
+def read_stem_poses(path: Path) -> dict[str, np.ndarray]:
+    """``<stem> tx ty tz qx qy qz qw`` lines -> ``{stem: (7,) float64}``."""
+    poses: dict[str, np.ndarray] = {}
+    for lineno, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        try:
+            if len(parts) != 8:
+                raise ValueError(f"{len(parts)} fields")
+            row = np.array([float(v) for v in parts[1:]], dtype=np.float64)
+        except ValueError as err:
+            raise DatasetError(f"{path}:{lineno}: expected '<image stem> tx ty tz qx qy qz qw' ({err})") from None
+        if not np.isfinite(row).all() or abs(np.linalg.norm(row[3:]) - 1) > 1e-3:
+            raise DatasetError(f"{path}:{lineno}: non-finite values or a quaternion whose norm is not 1")
+        poses[parts[0]] = row
+    return poses
+
+
+def _nearest_rows(frame_stamps: np.ndarray, gt_stamps: np.ndarray, gt_rows: np.ndarray, max_diff: float,
+                  frame_names: list[str]) -> np.ndarray:
+    order = np.argsort(gt_stamps)
+    gt_stamps, gt_rows = gt_stamps[order], gt_rows[order]
+    pos = np.clip(np.searchsorted(gt_stamps, frame_stamps), 1, len(gt_stamps) - 1)
+    left, right = gt_stamps[pos - 1], gt_stamps[pos]
+    nearest = np.where(np.abs(frame_stamps - left) <= np.abs(right - frame_stamps), pos - 1, pos)
+    diff = np.abs(gt_stamps[nearest] - frame_stamps)
+    if np.any(diff > max_diff):
+        i = int(np.flatnonzero(diff > max_diff)[0])
+        raise DatasetError(f"oracle: frame {frame_names[i]} (t = {frame_stamps[i]!r}) has no ground-truth pose "
+                           f"within {max_diff} s (nearest {diff[i]:.4g} s away)")
+    return gt_rows[nearest]
+
+
+def oracle_truth(seq, indices: list[int], max_diff: float) -> OracleTruth:
+    """The oracle's truth for the frames ``indices`` (stride-1 indices, track-call order) of ``seq``."""
+    if not getattr(seq, "has_depth", False):
+        raise DatasetError(f"{seq.path}: --oracle needs the depth side folder {seq.config.depth_folder}/ that only "
+                           f"generated sequences carry (scripts/make_synthetic.py --layout ...)")
+    depths = np.stack([seq.depth(i) for i in indices]).astype(np.float32)
+    frames = seq.frames(1)
+    names = [frames[i][1].stem for i in indices]
+    folder = Path(seq.path) / seq.config.depth_folder
+    poses_file, intr_file = folder / POSES_FILE, folder / INTRINSICS_FILE
+    if poses_file.is_file() and intr_file.is_file():
+        poses = read_stem_poses(poses_file)
+        missing = [n for n in names if n not in poses]
+        if missing:
+            raise DatasetError(f"{poses_file}: no pose for image {missing[0]} ({len(missing)} missing)")
+        rows = np.stack([poses[n] for n in names])
+        values = [float(v) for v in intr_file.read_text().split()]
+        if len(values) != 4:
+            raise DatasetError(f"{intr_file}: expected 'fx fy cx cy', got {len(values)} numbers")
+        top, left = seq.preprocessor.crop[0], seq.preprocessor.crop[2]
+        intrinsics = np.array([values[0], values[1], values[2] - left, values[3] - top], dtype=np.float64)
+        return OracleTruth(depths, rows, intrinsics, source=f"renderer truth in {folder}")
+    print(f"note: {folder} has no {POSES_FILE} / {INTRINSICS_FILE}: the oracle uses the reader's own ground truth "
+          f"and intrinsics (tests VO and metric, not the reader)", flush=True)
+    gt_stamps, gt_pose = seq.ground_truth()
+    gt_rows = gt_pose.data.detach().cpu().double().numpy()
+    frame_stamps = np.array([frames[i][0] for i in indices], dtype=np.float64)
+    rows = _nearest_rows(frame_stamps, np.asarray(gt_stamps, dtype=np.float64), gt_rows, max_diff, names)
+    return OracleTruth(depths, rows, np.asarray(seq.intrinsics, dtype=np.float64), source="reader ground truth")
+
+
+def oracle_for_sequence(seq, indices: list[int], max_diff: float):
+    """An ``autoloop.inference.OracleUpdate`` for the frames ``indices`` of ``seq``."""
+    import torch
+
+    from autoloop.geometry import SE3
+    from autoloop.inference import OracleUpdate
+
+    truth = oracle_truth(seq, indices, max_diff)
+    return OracleUpdate(depths=torch.from_numpy(truth.depths),
+                        camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),
+                        intrinsics=torch.as_tensor(truth.intrinsics, dtype=torch.float32))

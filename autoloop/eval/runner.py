@@ -1,0 +1,271 @@
+"""``main(config)``: run VO on a benchmark's sequences, score each trial with evo, write the run folder.
+
+Run folder (``config.out``)::
+
+    config.yaml                       the EvalConfig, the VO config and the dataset config used
+    results.json / results.csv / results.md
+    <sequence>/groundtruth.tum        the reader's ground truth of the imaged camera (TUM)
+    <sequence>/trial_00.tum ...       estimated camera_to_world per trial (TUM, evo_ape reads it)
+    <sequence>/trial_00.json ...      that trial's ATE statistics, frames and timing
+    <sequence>/top_view.png           aligned estimate (median trial) against the ground truth
+
+For every trial ``evo_ape tum <seq>/groundtruth.tum <seq>/trial_KK.tum -as --t_max_diff D``
+prints the ATE recorded (the command is in results.json).
+
+Seeding: DPVO seeds ``torch.manual_seed(1234)`` once per run and runs all trials back to back
+on one random stream, so its trial k of a sequence depends on every run before it. Here trial
+k of every sequence runs with its own generator seeded ``seed + k`` (``VisualOdometry(...,
+seed=)``): trial 0 draws exactly what a single upstream run seeded 1234 draws, a trial can be
+rerun alone, and a resumed or partial run gives the same numbers as an uninterrupted one.
+
+Failures: an exception or non-finite pose in a trial marks that trial (and its sequence) failed
+with the reason; the other trials and sequences still run, and a rerun retries failed trials.
+FPS counts only ``track`` + ``finish`` wall time (image reading and preprocessing excluded).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from autoloop.config import load_config, to_dict
+from autoloop.eval.config import INDEX_PROTOCOL_DATASETS, EvalConfig
+from autoloop.eval.metrics import EvaluationFailure, ate_from_files, evo_command
+from autoloop.eval.published import paper_column
+from autoloop.eval.results import RunResult, SequenceResult, TrialResult, markdown_table, write_results
+from autoloop.utils.io import atomic_write_text
+
+__all__ = ["main", "load_dataset", "build_network", "sequence_folder_name", "RANDOM_WEIGHTS_WARNING"]
+
+REPO = Path(__file__).resolve().parents[2]
+
+RANDOM_WEIGHTS_WARNING = (
+    "WARNING: no --weights given: the network has RANDOM weights. The trajectories and ATEs of "
+    "this run are meaningless (they only show that the chain runs). Pass --weights dpvo.pth "
+    "(DPVO's checkpoint) or an AutoLoop fine-tuned checkpoint for real numbers."
+)
+
+
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def sequence_folder_name(name: str) -> str:
+    """A file-system-safe folder name for a reader's sequence name (``mono/MH000`` -> ``mono__MH000``)."""
+    return str(name).strip("/").replace("/", "__").replace("\\", "__") or "sequence"
+
+
+def load_dataset(config: EvalConfig):
+    """The reader for ``config.dataset`` with its protocol config (plus the CLI's overrides)."""
+    import dataclasses
+
+    from autoloop.data.benchmarks import get_dataset, load_eval_config
+
+    overrides = list(config.dataset_overrides)
+    if config.stride is not None:
+        overrides.append(f"stride={config.stride}")
+    ds_config = load_eval_config(config.dataset, config.dataset_config, overrides)
+    if config.sequences:
+        ds_config = dataclasses.replace(ds_config, sequences=list(config.sequences))
+    return get_dataset(config.dataset, config.root, ds_config), ds_config
+
+
+def build_network(config: EvalConfig):
+    """The network: the checkpoint's weights, or random ones seeded with ``config.seed``."""
+    import torch
+
+    if config.weights is not None:
+        from autoloop.model.checkpoint import load_model
+
+        net = load_model(config.weights)
+    else:
+        from autoloop.model.dpvo_net import DPVONet
+
+        generator_state = torch.random.get_rng_state()
+        torch.manual_seed(config.seed)
+        net = DPVONet()
+        torch.random.set_rng_state(generator_state)
+    return net.to(config.device).eval()
+
+
+def _vo_config(config: EvalConfig):
+    from autoloop.inference import VOConfig
+
+    path = config.vo_config
+    if path is not None and not Path(path).is_absolute() and not Path(path).exists() and (REPO / path).exists():
+        path = REPO / path
+    return load_config(VOConfig, path, list(config.vo_overrides))
+
+
+def _frame_indices(seq, stride: int, max_frames: int | None) -> list[int]:
+    indices = list(range(0, len(seq), stride))
+    return indices[:max_frames] if max_frames else indices
+
+
+def _build_oracle(seq, indices: list[int], max_diff: float):
+    """The ground-truth update for the frames ``indices`` (track-call order)."""
+    from autoloop.eval.oracle import oracle_for_sequence
+
+    return oracle_for_sequence(seq, indices, max_diff)
+
+
+def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle, traj_path: Path):
+    import torch
+
+    from autoloop.inference import VisualOdometry
+
+    intrinsics = tuple(float(v) for v in seq.intrinsics)
+    vo = VisualOdometry(net, vo_cfg, intrinsics=intrinsics, device=config.device, seed=seed, update=oracle)
+    frames = seq.frames(1)
+    bar = None
+    if config.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(indices), desc=f"{seq.name} seed {seed}", unit="frame", leave=False)
+    vo_seconds = 0.0
+    try:
+        for i in indices:
+            stamp, _ = frames[i]
+            image = seq.load_image(i)
+            start = time.perf_counter()
+            vo.track(stamp, image)
+            vo_seconds += time.perf_counter() - start
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(fps=f"{bar.n / max(vo_seconds, 1e-9):.2f}")
+        start = time.perf_counter()
+        trajectory = vo.finish()
+        if str(config.device).startswith("cuda"):
+            torch.cuda.synchronize()
+        vo_seconds += time.perf_counter() - start
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = trajectory.pose_rows()
+    if not np.isfinite(rows).all():
+        bad = int((~np.isfinite(rows).all(axis=1)).sum())
+        raise EvaluationFailure(f"VO returned non-finite poses ({bad} of {len(rows)})")
+    trajectory.to_tum(traj_path)
+    return len(indices), vo_seconds
+
+
+def _score(trial: TrialResult, traj_path: Path, gt_path: Path, max_diff: float, require_all: bool):
+    result = ate_from_files(traj_path, gt_path, max_diff=max_diff, require_all=require_all)
+    trial.ate = result.rmse
+    trial.ate_stats = result.summary()
+    return result
+
+
+def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
+    seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
+    folder = out / sequence_folder_name(name)
+    max_diff = float(ds_config.association_max_diff)
+    require_all = config.dataset in INDEX_PROTOCOL_DATASETS
+    try:
+        seq = ds.sequence(name)
+        indices = _frame_indices(seq, ds_config.stride, config.max_frames)
+        if len(indices) < 8:
+            raise EvaluationFailure(f"only {len(indices)} frames after stride {ds_config.stride} (VO needs >= 8)")
+        gt_stamps, gt_pose = seq.ground_truth()
+        gt_rows = gt_pose.data.detach().cpu().double().numpy()
+        from autoloop.data.trajectory_io import write_tum
+
+        gt_path = write_tum(folder / "groundtruth.tum", gt_rows, gt_stamps)
+        seq_result.groundtruth = str(gt_path.relative_to(out))
+        oracle = _build_oracle(seq, indices, max_diff) if config.oracle else None
+    except Exception as err:  # noqa: BLE001 - a broken sequence must not stop the others
+        seq_result.status, seq_result.reason = "failed", f"{type(err).__name__}: {err}"
+        _log(f"[{name}] failed before VO: {seq_result.reason}")
+        return seq_result
+    best = None
+    for k in range(config.trials):
+        seed = config.seed + k
+        traj_path = folder / f"trial_{k:02d}.tum"
+        record_path = folder / f"trial_{k:02d}.json"
+        trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)))
+        if config.resume and traj_path.is_file() and record_path.is_file():
+            try:
+                trial = TrialResult(**json.loads(record_path.read_text()))
+                if trial.status == "ok":
+                    seq_result.trials.append(trial)
+                    _log(f"[{name}] trial {k}: resumed, ATE {trial.ate:.4f} m")
+                    continue
+            except (ValueError, TypeError):
+                trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)))
+        try:
+            if config.resume and traj_path.is_file():  # trajectory written, record lost: rescore only
+                trial.frames = len(indices)
+            else:
+                trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, seed, oracle,
+                                                            traj_path)
+                trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
+            _score(trial, traj_path, gt_path, max_diff, require_all)
+            _log(f"[{name}] trial {k} (seed {seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"
+                 + (f", {trial.fps:.2f} frames/s" if trial.fps else ""))
+        except KeyboardInterrupt:
+            raise
+        except Exception as err:  # noqa: BLE001 - recorded, the run goes on
+            trial.status = "failed"
+            trial.reason = f"{type(err).__name__}: {err}"
+            if not isinstance(err, EvaluationFailure):
+                trial.reason += " @ " + traceback.extract_tb(err.__traceback__)[-1].filename.rsplit("/", 1)[-1]
+            traj_path.unlink(missing_ok=True)  # a rerun retries it
+            _log(f"[{name}] trial {k} failed: {trial.reason}")
+        atomic_write_text(record_path, json.dumps(trial.__dict__, indent=2, default=str) + "\n")
+        seq_result.trials.append(trial)
+    seq_result.evo_command = evo_command(gt_path.relative_to(out), Path(seq_result.trials[0].trajectory), max_diff)
+    seq_result.finalize()
+    if config.plots and seq_result.ok_trials:
+        median = seq_result.median_ate if seq_result.median_ate is not None else seq_result.ok_trials[0].ate
+        best = min(seq_result.ok_trials, key=lambda t: abs(t.ate - median))
+        try:
+            from autoloop.eval.plots import plot_top_view
+
+            scored = ate_from_files(out / best.trajectory, gt_path, max_diff=max_diff)
+            plot = plot_top_view(folder / "top_view.png", scored.aligned_positions, scored.reference_positions,
+                                 title=f"{config.dataset} {name}: trial {best.trial}, ATE {best.ate:.4f} m (Sim3)")
+            seq_result.plot = str(plot.relative_to(out))
+        except Exception as err:  # noqa: BLE001 - a plot never fails the evaluation
+            _log(f"[{name}] plot failed: {err}")
+    return seq_result
+
+
+def main(config: EvalConfig) -> RunResult:
+    """Run the evaluation described by ``config``; returns the results (also written to ``config.out``)."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if config.weights is None and not config.oracle:
+        _log(RANDOM_WEIGHTS_WARNING)
+    ds, ds_config = load_dataset(config)
+    vo_cfg = _vo_config(config)
+    # sequences named on the command line are all attempted (a missing one is a failed row);
+    # the dataset config's list is what exists under the root
+    names = list(config.sequences) if config.sequences else ds.sequence_names()
+    missing = [] if config.sequences else ds.missing_sequences()
+    if missing:
+        _log(f"note: {len(missing)} configured sequence(s) not under {config.root}: {', '.join(missing)}")
+    import yaml
+
+    atomic_write_text(out / "config.yaml", yaml.safe_dump(
+        {"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)}, sort_keys=False))
+    net = None if config.oracle else build_network(config)  # the oracle needs no network features
+    run = RunResult(dataset=config.dataset, weights=str(config.weights) if config.weights else None,
+                    oracle=config.oracle, trials=config.trials, seed=config.seed, stride=ds_config.stride,
+                    config={"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)})
+    for name in names:
+        run.sequences.append(_evaluate_sequence(config, ds, ds_config, name, net, vo_cfg, out))
+        write_results(run, out, tuple(config.table_methods))  # after every sequence: a crash keeps what is done
+    paths = write_results(run, out, tuple(config.table_methods))
+    _log("")
+    _log(markdown_table(run, tuple(config.table_methods)))
+    failed = [s.name for s in run.sequences if s.status != "ok"]
+    _log(f"results: {paths['markdown']}, {paths['json']}, {paths['csv']}"
+         + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    if run.random_weights:
+        _log(RANDOM_WEIGHTS_WARNING)
+    return run
+
