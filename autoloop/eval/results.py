@@ -105,17 +105,25 @@ class RunResult:
     def random_weights(self) -> bool:
         return self.weights is None and not self.oracle
 
-    def averages(self) -> dict[str, float | None]:
-        """The paper's average columns over this run's sequences (mean of per-sequence medians).
+    @property
+    def in_paper(self) -> bool:
+        """Some sequence of this run is a column of the paper's table."""
+        return any(s.column for s in self.sequences)
 
-        ``None`` when a sequence counted by the average failed (an average over fewer sequences
-        would not be comparable with the paper's).
+    def averages(self) -> dict[str, float | None]:
+        """The paper's average columns (mean of per-sequence medians) over this run's sequences.
+
+        With sequences of the paper's table, only those count (so the number is comparable); a
+        run of other sequences (a validation split, generated data) has one ``average`` over all.
+        ``None`` when a counted sequence failed (an average over fewer sequences would mislead).
         """
         bench = benchmark_for(self.dataset)
+        if not self.in_paper:
+            values = [s.median_ate for s in self.sequences]
+            return {"average": float(sum(values) / len(values)) if values and None not in values else None}
         out: dict[str, float | None] = {}
         for name, prefix in bench.averages:
-            members = [s for s in self.sequences
-                       if prefix is None or (s.column or s.name).upper().startswith(prefix)]
+            members = [s for s in self.sequences if s.column and (prefix is None or s.column.startswith(prefix))]
             values = [s.median_ate for s in members]
             out[name] = float(sum(values) / len(values)) if values and None not in values else None
         return out
@@ -143,21 +151,36 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return f"{value:.{digits}f}"
 
 
+def _fmt_ours(value: float | None) -> str:
+    """This run's ATE: the paper's 3 decimals, more digits for (oracle-size) values below 1 cm."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.3f}" if value >= 0.01 else f"{value:.2e}"
+
+
 def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop")) -> str:
     """The paper's layout: methods as rows, sequences then averages (and FPS) as columns."""
     bench = benchmark_for(run.dataset)
     ours = {s.column: s for s in run.sequences if s.column}
-    extra = [s for s in run.sequences if not s.column]  # not a paper column (e.g. validation split)
-    columns = list(bench.columns) + [s.name for s in extra]
-    avg_names = [name for name, _ in bench.averages]
+    if run.in_paper:
+        extra = [s for s in run.sequences if not s.column]  # not a paper column, shown after them
+        columns = list(bench.columns) + [s.name for s in extra]
+        title, published = bench.title, published_table(run.dataset, methods)
+    else:  # e.g. the TartanAir validation split or generated sequences: nothing published to compare
+        extra = list(run.sequences)
+        columns = [s.name for s in extra]
+        title, published = f"{run.dataset}: sequences outside the paper's table, ATE [m]", {}
+    avg_names = list(run.averages())
     header = ["Method"] + columns + avg_names + ["FPS"]
-    lines = [f"## {bench.title}", ""]
+    lines = [f"## {title}", ""]
     label = "this run (oracle update)" if run.oracle else (
         "this run (RANDOM WEIGHTS: numbers meaningless)" if run.random_weights else f"this run ({run.weights})")
     lines.append(f"Median of {run.trials} trial(s) per sequence, ATE in metres after Sim(3) alignment "
-                 f"(evo `-as`); averages are means of the per-sequence medians; `-` = not run / not reported.")
+                 f"(evo `-as`); averages are means of the per-sequence medians"
+                 + (" of the paper's sequences" if run.in_paper and extra else "")
+                 + "; `-` = not run / not reported; this run's FPS = frames / VO seconds on this machine.")
     lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for method, row in published_table(run.dataset, methods).items():
+    for method, row in published.items():
         cells = [f"{method} (paper)"]
         for col in columns + avg_names:
             v = row.get(col)
@@ -175,9 +198,9 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
             footnotes.append(f"{seq.name}: {seq.reason}")
             cells.append(f"failed[{len(footnotes)}]")
         else:
-            cells.append(_fmt(seq.median_ate))
+            cells.append(_fmt_ours(seq.median_ate))
     averages = run.averages()
-    cells += [_fmt(averages[name]) for name in avg_names]
+    cells += [_fmt_ours(averages[name]) for name in avg_names]
     cells.append(_fmt(run.fps(), 1))
     lines.append("| " + " | ".join(cells) + " |")
     if footnotes:

@@ -1,0 +1,96 @@
+"""Results files: the paper-layout Markdown table, the CSV, JSON, averages and failed sequences."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import pytest
+
+from autoloop.eval.published import BENCHMARKS, PUBLISHED_CSV, load_published, paper_column, published_table
+from autoloop.eval.results import RunResult, SequenceResult, TrialResult, csv_text, markdown_table, write_results
+
+
+def _seq(dataset, name, ates, fps=2.0):
+    s = SequenceResult(name=name, column=paper_column(dataset, name))
+    for k, a in enumerate(ates):
+        if a is None:
+            s.trials.append(TrialResult(trial=k, seed=1234 + k, status="failed", reason="EvaluationFailure: NaN poses"))
+        else:
+            s.trials.append(TrialResult(trial=k, seed=1234 + k, ate=a, ate_stats={"ate_rmse": a}, frames=100,
+                                        vo_seconds=100 / fps, fps=fps))
+    s.finalize()
+    return s
+
+
+def test_published_csv_matches_the_reference_sheet_counts():
+    rows = load_published(PUBLISHED_CSV)
+    assert len(rows) == 516
+    by_bench = {b.key: {r.method for r in rows if r.benchmark == b.key} for b in BENCHMARKS.values()}
+    for methods in by_bench.values():
+        assert {"DPVO", "AutoLoop"} <= methods
+    assert published_table("kitti", ("DPVO",))["DPVO"]["fps"].value == 48
+    assert published_table("euroc", ("AutoLoop",))["AutoLoop"]["MH01"].value == pytest.approx(0.580)
+    assert published_table("kitti", ("ORB-SLAM2*",))["ORB-SLAM2*"]["01"].note == "failed"
+
+
+@pytest.mark.parametrize("dataset, name, column", [
+    ("kitti", "00", "00"), ("kitti", "10", "10"), ("euroc", "MH_01_easy", "MH01"), ("euroc", "V1_03_difficult", "V103"),
+    ("euroc", "V2_01_easy", "V201"), ("tum", "rgbd_dataset_freiburg1_desk2", "desk2"),
+    ("tum", "rgbd_dataset_freiburg1_360", "360"), ("tum", "rgbd_dataset_freiburg2_desk", None),
+    ("icl-nuim", "living_room_traj0_frei_png", "lr-kt0"), ("icl-nuim", "office_room_traj3_loop", "of-kt3"),
+    ("tartanair", "MH004", "MH004"), ("tartanair", "mono/ME007", "ME007"),
+    ("tartanair", "abandonedfactory/abandonedfactory/Easy/P011", None)])
+def test_paper_columns(dataset, name, column):
+    assert paper_column(dataset, name) == column
+
+
+def test_median_average_and_table_layout():
+    run = RunResult(dataset="euroc", weights="dpvo.pth", oracle=False, trials=3, seed=1234, stride=2)
+    run.sequences = [_seq("euroc", "MH_01_easy", [0.3, 0.1, 0.2]), _seq("euroc", "V1_01_easy", [0.05, 0.07, 0.04])]
+    assert run.sequences[0].median_ate == pytest.approx(0.2)
+    assert run.averages() == {"average": pytest.approx((0.2 + 0.05) / 2)}
+    text = markdown_table(run)
+    lines = [ln for ln in text.splitlines() if ln.startswith("|")]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header[0] == "Method" and header[1:12] == list(BENCHMARKS["euroc"].columns)
+    assert header[12:] == ["average", "FPS"]
+    rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]}
+    assert rows["DPVO (paper)"][1] == "0.087" and rows["AutoLoop (paper)"][12] == "0.097"
+    ours = rows["**this run (dpvo.pth)**"]
+    assert ours[1] == "0.200" and ours[6] == "0.050" and ours[2] == "-"
+    assert ours[12] == "0.125" and ours[13] == "2.0"
+    assert "RANDOM" not in text
+
+
+def test_failed_sequence_is_marked_with_reason_and_blocks_the_average(tmp_path):
+    run = RunResult(dataset="kitti", weights=None, oracle=False, trials=2, seed=1234, stride=2)
+    run.sequences = [_seq("kitti", "00", [1.0, 2.0]), _seq("kitti", "01", [3.0, None])]
+    assert run.sequences[1].status == "failed" and "trial 1: EvaluationFailure: NaN poses" in run.sequences[1].reason
+    assert run.sequences[1].median_ate is None
+    assert run.averages()["average"] is None
+    text = markdown_table(run)
+    assert "failed[1]" in text and "[1] failed: 01: trial 1: EvaluationFailure: NaN poses" in text
+    assert "RANDOM WEIGHTS" in text
+    paths = write_results(run, tmp_path)
+    data = json.loads(paths["json"].read_text())
+    assert data["random_weights"] is True
+    assert [s["status"] for s in data["sequences"]] == ["ok", "failed"]
+    assert data["sequences"][0]["median_ate"] == pytest.approx(1.5)
+    rows = list(csv.DictReader(io.StringIO(paths["csv"].read_text())))
+    medians = {r["sequence"]: r for r in rows if r["trial"] == "median"}
+    assert float(medians["00"]["ate_rmse"]) == pytest.approx(1.5) and medians["01"]["status"] == "failed"
+    assert [r["status"] for r in rows if r["sequence"] == "01" and r["trial"] not in ("median",)] == ["ok", "failed"]
+    assert paths["markdown"].read_text() == text
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporaries
+
+
+def test_sequences_outside_the_paper_get_their_own_table():
+    run = RunResult(dataset="tartanair", weights=None, oracle=True, trials=1, seed=1234, stride=1)
+    run.sequences = [_seq("tartanair", "room_loop_000", [0.0007]), _seq("tartanair", "street_000", [0.002])]
+    text = markdown_table(run)
+    assert "(paper)" not in text and "room_loop_000" in text and "oracle update" in text
+    assert run.averages() == {"average": pytest.approx(0.00135)}
+    assert "7.00e-04" in text
+    assert csv_text(run).count("\n") == 1 + 2 * 2 + 1
