@@ -1,0 +1,133 @@
+"""``VOConfig``: the settings of the streaming visual odometry (DPVO's inference config).
+
+Field names are DPVO's YAML keys in lower case (``PATCHES_PER_FRAME`` -> ``patches_per_frame``);
+the defaults are upstream ``dpvo/config.py``'s, ``configs/vo/default.yaml`` and
+``configs/vo/fast.yaml`` set upstream's two YAMLs. Values upstream hard-codes in its
+inference loop (8 initial frames, 12 rounds, the 2 px motion probe, BA damping) are fields
+too, with upstream's values as defaults, so that nothing is a magic number in the code.
+
+    cfg = load_config(VOConfig, "configs/vo/default.yaml", ["patches_per_frame=64"])
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+
+__all__ = ["VOConfig", "resolve_precision", "cpu_has_native_bf16", "PRECISIONS"]
+
+#: accepted values of ``VOConfig.precision``
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+
+
+@dataclass(frozen=True)
+class VOConfig:
+    """DPVO inference settings; all window sizes count keyframes (graph frames)."""
+
+    #: BUFFER_SIZE: capacity of the pose/patch buffers in keyframes (raises when exceeded)
+    buffer_size: int = 4096
+    #: PATCHES_PER_FRAME: patches drawn per frame (M)
+    patches_per_frame: int = 80
+    #: REMOVAL_WINDOW: after each frame, edges whose patch comes from a keyframe older than
+    #: n - removal_window are dropped
+    removal_window: int = 20
+    #: OPTIMIZATION_WINDOW: BA frees the poses [max(1, n - optimization_window), n)
+    optimization_window: int = 12
+    #: PATCH_LIFETIME: a new frame is seen by the patches of the previous lifetime - 1
+    #: keyframes, and its own patches see the last lifetime keyframes (itself included)
+    patch_lifetime: int = 12
+    #: KEYFRAME_INDEX: the removal candidate is keyframe k = n - keyframe_index
+    keyframe_index: int = 4
+    #: KEYFRAME_THRESH: remove k when the mean flow between k-1 and k+1 (both directions,
+    #: 1/4-resolution pixels) is below this
+    keyframe_thresh: float = 12.5
+    #: weight beta of the full-motion flow in the keyframe flow (1 - beta: translation only)
+    keyframe_flow_beta: float = 0.5
+    #: MOTION_MODEL: "DAMPED_LINEAR" (extrapolate the last relative motion) or
+    #: "CONSTANT_POSE" (start from the previous keyframe's pose)
+    motion_model: Literal["DAMPED_LINEAR", "CONSTANT_POSE"] = "DAMPED_LINEAR"
+    #: MOTION_DAMPING: fraction of the last relative motion extrapolated (times the ratio of
+    #: the last two timestamp gaps)
+    motion_damping: float = 0.5
+    #: CENTROID_SEL_STRAT: "RANDOM" or "GRADIENT_BIAS" patch centres
+    centroid_sel_strat: Literal["RANDOM", "GRADIENT_BIAS"] = "RANDOM"
+    #: arithmetic of encoders, feature buffers, correlation and update operator: "auto"
+    #: (fp16 on CUDA, bf16 on CPUs with native bf16 (AMX or avx512_bf16), else fp32), "fp32",
+    #: "bf16", "fp16" (DPVO's MIXED_PRECISION is fp16 on CUDA); BA is always float32
+    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
+    #: keyframes collected before the graph is first optimised (upstream: 8)
+    init_frames: int = 8
+    #: update rounds run once init_frames keyframes exist (upstream: 12)
+    init_iterations: int = 12
+    #: update rounds run by finish() (upstream: 12)
+    final_iterations: int = 12
+    #: before initialisation a frame is skipped when the median flow correction of a probe
+    #: update is below this (1/4-resolution pixels; upstream: 2.0)
+    motion_probe_thresh: float = 2.0
+    #: frames of features kept in the ring buffers (upstream: 36); must exceed patch_lifetime
+    #: plus keyframe_index
+    feature_memory: int = 36
+    #: Gauss-Newton iterations per BA call (upstream: 2)
+    ba_iterations: int = 2
+    #: damping of the inverse-depth diagonal in BA (upstream: 1e-4)
+    ba_lmbda: float = 1e-4
+    #: additive damping of the pose system's diagonal in BA (upstream CUDA BA: 1.0)
+    ba_ep: float = 1.0
+    #: BA drops edges whose residual norm is this large or larger (upstream: 128)
+    ba_max_residual: float = 128.0
+
+    def __post_init__(self):
+        positive = ("buffer_size", "patches_per_frame", "removal_window", "optimization_window",
+                    "patch_lifetime", "keyframe_index", "init_frames", "feature_memory")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"VOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("init_iterations", "final_iterations", "ba_iterations"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"VOConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.keyframe_index < 2:
+            raise ValueError(f"VOConfig.keyframe_index must be >= 2 (frames k-1 and k+1 are compared), "
+                             f"got {self.keyframe_index}")
+        if self.init_frames <= self.keyframe_index:
+            raise ValueError(f"VOConfig.init_frames ({self.init_frames}) must exceed keyframe_index "
+                             f"({self.keyframe_index})")
+        if self.feature_memory <= self.patch_lifetime + self.keyframe_index:
+            raise ValueError(f"VOConfig.feature_memory ({self.feature_memory}) must exceed patch_lifetime + "
+                             f"keyframe_index ({self.patch_lifetime + self.keyframe_index}): older features "
+                             "would be overwritten while edges still read them")
+        if self.feature_memory < self.removal_window + 1:
+            raise ValueError(f"VOConfig.feature_memory ({self.feature_memory}) must be at least "
+                             f"removal_window + 1 ({self.removal_window + 1})")
+        if self.buffer_size <= self.init_frames:
+            raise ValueError(f"VOConfig.buffer_size ({self.buffer_size}) must exceed init_frames")
+        if not 0.0 <= self.keyframe_flow_beta <= 1.0:
+            raise ValueError(f"VOConfig.keyframe_flow_beta must be in [0, 1], got {self.keyframe_flow_beta}")
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 natively (AMX-BF16 or AVX512-BF16 in /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    except OSError:
+        pass
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype:
+    """The compute dtype for ``precision`` on ``device`` (see ``VOConfig.precision``)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    device = torch.device(device)
+    if precision == "auto":
+        if device.type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if cpu_has_native_bf16() else torch.float32
+    return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
