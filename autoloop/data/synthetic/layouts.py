@@ -283,13 +283,13 @@ def _write_euroc(scene, folder: Path, calibration: Calibration, compression: int
     _render_all(scene, calibration, frame, progress)
 
 
-def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, progress: bool) -> None:
+def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, progress: bool, name: str) -> None:
     (folder / "rgb").mkdir(parents=True)
     depth_dir = folder / "depth_autoloop"
     depth_dir.mkdir()
     stamps = frame_timestamps("tum", len(scene.camera_to_world))
     names = [f"{t:.6f}" for t in stamps]
-    bag = f"# file: '{folder.name}.bag'\n"
+    bag = f"# file: '{name}.bag'\n"
     (folder / "rgb.txt").write_text("# color images\n" + bag + "# timestamp filename\n"
                                     + "".join(f"{s} rgb/{s}.png\n" for s in names))
     (folder / "groundtruth.txt").write_text(
@@ -303,7 +303,7 @@ def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, 
     _render_all(scene, calibration, frame, progress)
 
 
-def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, progress: bool) -> None:
+def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, progress: bool, name: str) -> None:
     from autoloop.data.benchmarks.icl_nuim import ground_truth_name
 
     (folder / "rgb").mkdir(parents=True)
@@ -316,7 +316,7 @@ def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, 
     flip = np.eye(4)
     flip[:3, :3] = _FLIP_Y
     stored = _rows(flip @ _matrices(scene.camera_to_world) @ flip)
-    (folder / ground_truth_name(folder.name)).write_text(
+    (folder / ground_truth_name(name)).write_text(
         "".join(f"{i} " + " ".join(f"{v:.12f}" for v in p) + "\n" for i, p in enumerate(stored)))
 
     def frame(i, image, depth):
@@ -329,13 +329,16 @@ def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, 
 
 
 def write_layout(scene, layout: str, folder: Path, width: int, height: int, compression: int = 1,
-                 progress: bool = False, kitti_poses_file: Path | None = None) -> Calibration:
+                 progress: bool = False, kitti_poses_file: Path | None = None, name: str | None = None) -> Calibration:
     """Render ``scene`` into the (new) sequence folder ``folder`` in ``layout``; returns the calibration used.
+
+    ``name`` is the sequence's final folder name (file names derive from it; default ``folder.name``).
 
     Not atomic by itself: the caller writes into a temporary folder and renames it. For KITTI the
     ground truth goes to ``kitti_poses_file`` (``<root>/poses/NN.txt``, written atomically first).
     """
     calibration = layout_calibration(layout, width, height)
+    name = folder.name if name is None else name
     if layout == "kitti":
         if kitti_poses_file is None:
             raise ValueError("write_layout: the kitti layout needs kitti_poses_file")
@@ -343,9 +346,9 @@ def write_layout(scene, layout: str, folder: Path, width: int, height: int, comp
     elif layout == "euroc":
         _write_euroc(scene, folder, calibration, compression, progress)
     elif layout == "tum":
-        _write_tum(scene, folder, calibration, compression, progress)
+        _write_tum(scene, folder, calibration, compression, progress, name)
     elif layout == "icl-nuim":
-        _write_icl(scene, folder, calibration, compression, progress)
+        _write_icl(scene, folder, calibration, compression, progress, name)
     else:
         raise ValueError(f"write_layout: unknown layout {layout!r}; expected one of {', '.join(LAYOUTS[1:])}")
     native_size = NATIVE_CAMERAS[layout][0]

@@ -221,7 +221,7 @@ def generate_sequence(out_dir: str | Path, cfg: SyntheticConfig, index: int, pro
         else:
             tmp.mkdir()
             write_layout(scene, cfg.layout, tmp, cfg.width, cfg.height, cfg.png_compression, progress,
-                         kitti_poses_file=out_dir / "poses" / f"{name}.txt")
+                         kitti_poses_file=out_dir / "poses" / f"{name}.txt", name=leaf)
         # plain writes are enough inside the temporary folder: the rename below is the atomic step
         (tmp / META_FILE).write_text(yaml.safe_dump(_meta(cfg, index, len(scene.camera_to_world)), sort_keys=False))
         if final.exists():
