@@ -336,3 +336,29 @@ def test_dataset_root_errors(tmp_path):
         get_dataset("kitty", tmp_path)
     with pytest.raises(TypeError, match="needs a TumConfig"):
         TumDataset(tmp_path, KittiConfig())
+
+
+def test_tartanair_validation_names_match_other_folder_depths(fixtures_dir, tmp_path):
+    pose_lines = (fixtures_dir / "data/trajectories/tartanair/office_P000/P000.txt").read_text().splitlines()[:3]
+    shallow = tmp_path / "a" / "office" / "Hard" / "P007"  # scene/Difficulty/P### without the doubled scene
+    other = tmp_path / "a" / "office" / "Hard" / "P001"  # a trajectory that is not in DPVO's list
+    for folder in (shallow, other):
+        _placeholder_images([folder / "image_left" / f"{i:06d}_left.png" for i in range(3)], (480, 640))
+        (folder / "pose_left.txt").write_text("\n".join(pose_lines) + "\n")
+    ds = get_dataset("tartanair", tmp_path / "a")
+    assert ds.sequence_names() == ["office/office/Hard/P007"]
+    assert ds.sequence("office/office/Hard/P007").path == shallow
+    only_other = tmp_path / "b" / "office" / "Hard" / "P001"
+    shutil.copytree(other, only_other)
+    with pytest.raises(DatasetError, match="no tartanair sequence found"):
+        get_dataset("tartanair", tmp_path / "b").sequence_names()  # real-shaped but not in the list: not all
+
+
+@pytest.mark.parametrize("name, sequence, paper", [
+    ("kitti", "05", "05"), ("kitti", "12", None), ("euroc", "MH_01_easy", "MH01"), ("euroc", "V2_03_difficult", "V203"),
+    ("tum", "rgbd_dataset_freiburg1_360", "360"), ("icl-nuim", "living_room_traj2_frei_png", "lr-kt2"),
+    ("icl-nuim", "traj3_frei_png", "of-kt3"), ("tartanair", "MH004", "MH004"),
+    ("tartanair", "office/office/Hard/P007", None),
+])
+def test_paper_row_names(name, sequence, paper, tmp_path):
+    assert DATASETS[name](tmp_path, load_eval_config(name)).paper_name(sequence) == paper

@@ -148,6 +148,13 @@ class BenchmarkSequence:
         stamps, paths = self._all_frames()
         return [(float(stamps[i]), paths[i]) for i in range(0, len(paths), stride)]
 
+    def frame_indices(self, stride: int | None = None) -> list[int]:
+        """Indices (into the stride-1 frame list, as :meth:`depth` takes them) of :meth:`frames`."""
+        stride = self.config.stride if stride is None else int(stride)
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        return list(range(0, len(self), stride))
+
     @property
     def timestamps(self) -> np.ndarray:
         """``(N,)`` float64 seconds of every frame (stride 1)."""
@@ -278,6 +285,8 @@ class BenchmarkDataset:
     config_class: ClassVar[type] = EvalDatasetConfig
     #: where to get the data and the layout expected under ``root`` (used in error messages).
     layout_help: ClassVar[str] = ""
+    #: the ``benchmark`` column of the paper's result tables (published_results.csv).
+    paper_benchmark: ClassVar[str] = ""
 
     def __init__(self, root: str | Path, config: EvalDatasetConfig | None = None):
         self.root = Path(root)
@@ -327,6 +336,11 @@ class BenchmarkDataset:
                 f"expected {self.layout_help}"
             )
         return self._make_sequence(name, found[name])
+
+    def paper_name(self, name: str) -> str | None:
+        """The row name of sequence ``name`` in the paper's tables (e.g. EuRoC 'MH_01_easy' -> 'MH01'),
+        None when the paper has no such row."""
+        return None
 
     def sequences(self) -> list[BenchmarkSequence]:
         return [self.sequence(n) for n in self.sequence_names()]

@@ -24,6 +24,7 @@ Layout (each ``*.zip`` of the ASL release unpacked into a folder named after the
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,6 +210,13 @@ class EurocSequence(BenchmarkSequence):
 class EurocDataset(BenchmarkDataset):
     name = "euroc"
     config_class = EurocConfig
+    paper_benchmark = "euroc"
+
+    def paper_name(self, name):
+        """'MH_01_easy' -> 'MH01', 'V1_02_medium' -> 'V102'."""
+        match = re.fullmatch(r"(MH|V[12])_(\d\d)_[a-z]+", name)
+        return f"{match.group(1)}{match.group(2)}" if match else None
+
     layout_help = ("<root>/<sequence>/mav0/cam0/{data/*.png, data.csv, sensor.yaml} and "
                    "<root>/<sequence>/mav0/state_groundtruth_estimate0/data.csv (ASL format)")
 

@@ -149,6 +149,15 @@ class IclNuimDataset(BenchmarkDataset):
     layout_help = ("<root>/living_room_trajK_frei_png/{rgb/*.png, associations.txt, livingRoomK.gt.freiburg} "
                    "(office: trajK_frei_png/, trajK.gt.freiburg)")
 
+    paper_benchmark = "icl_nuim"
+
+    def paper_name(self, name):
+        """'living_room_traj0_frei_png' -> 'lr-kt0', 'traj2_frei_png' -> 'of-kt2'."""
+        match = re.fullmatch(r"(living_room_)?traj([0-3])_frei_png", name)
+        if match is None:
+            return None
+        return f"{'lr' if match.group(1) else 'of'}-kt{match.group(2)}"
+
     def _discover(self):
         found = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "rgb").is_dir()}
         if (self.root / "rgb").is_dir():

@@ -149,6 +149,10 @@ class KittiDataset(BenchmarkDataset):
     name = "kitti"
     config_class = KittiConfig
     layout_help = "<root>/sequences/NN/{image_2/*.png, calib.txt, times.txt} and <root>/poses/NN.txt"
+    paper_benchmark = "kitti"
+
+    def paper_name(self, name):
+        return name if name in KITTI_SEQUENCES else None
 
     def _base(self) -> Path:
         for base in (self.root, self.root / "dataset"):

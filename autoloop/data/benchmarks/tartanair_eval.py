@@ -64,6 +64,14 @@ class TartanAirEvalConfig(EvalDatasetConfig):
             raise ValueError(f"frame_rate_hz must be > 0, got {self.frame_rate_hz}")
 
 
+def _trajectory_key(name: str) -> tuple[str, str, str] | None:
+    """``(scene, difficulty, P###)`` of a path ending in ``scene/[scene/]<Easy|Hard>/P###``, else None."""
+    parts = [p for p in name.split("/") if p]
+    if len(parts) < 3 or parts[-2] not in ("Easy", "Hard"):
+        return None
+    return (parts[-3], parts[-2], parts[-1])
+
+
 class TartanAirEvalSequence(BenchmarkSequence):
     config: TartanAirEvalConfig
 
@@ -111,6 +119,8 @@ class TartanAirEvalDataset(BenchmarkDataset):
     layout_help = ("validation: <root>/<scene>/<scene>/<Easy|Hard>/P###/{image_left/*.png, pose_left.txt}; "
                    "test: <root>/mono/<ME000..MH007>/*.png with <root>/mono/mono_gt/<name>.txt")
 
+    paper_benchmark = "tartanair_test"
+
     def __init__(self, root, config=None):
         super().__init__(root, config)
         self._split_default = not self.config.sequences
@@ -120,11 +130,33 @@ class TartanAirEvalDataset(BenchmarkDataset):
 
             self.config = dataclasses.replace(self.config, sequences=list(default))
 
+    def paper_name(self, name):
+        return name if name in TEST_SEQUENCES else None
+
+    def found(self) -> dict[str, Path]:
+        """Found sequences; a validation trajectory is also found under its configured name
+        ``scene/scene/Difficulty/P###`` when the folders above it differ (``scene/Difficulty/P###``,
+        or an extra parent folder): the last three path parts, with the scene, must agree."""
+        if self._found is None:
+            found = dict(sorted(self._discover().items()))
+            if self.config.split == "validation":
+                by_key: dict[tuple, list[str]] = {}
+                for name in found:
+                    by_key.setdefault(_trajectory_key(name), []).append(name)
+                for wanted in self.config.sequences:
+                    matches = by_key.get(_trajectory_key(wanted), [])
+                    if wanted not in found and len(matches) == 1:
+                        found[wanted] = found[matches[0]]
+            self._found = found
+        return self._found
+
     def sequence_names(self) -> list[str]:
-        """As the base class; but when ``sequences`` was left empty and the root holds none of
-        the split's trajectories (e.g. generated scenes), every sequence found."""
+        """As the base class; but when ``sequences`` was left empty and the root holds no folder
+        shaped like a TartanAir trajectory (``.../<Easy|Hard>/P###``; e.g. generated scenes),
+        every sequence found."""
         found = self.found()
-        if self._split_default and found and not any(n in found for n in self.config.sequences):
+        if self._split_default and self.config.split == "validation" and found and not any(
+                _trajectory_key(n) is not None for n in found):
             return list(found)
         return super().sequence_names()
 

@@ -90,6 +90,12 @@ class TumDataset(BenchmarkDataset):
     name = "tum"
     config_class = TumConfig
     layout_help = "<root>/rgbd_dataset_freiburg1_<name>/{rgb.txt, rgb/*.png, groundtruth.txt}"
+    paper_benchmark = "tum_fr1"
+
+    def paper_name(self, name):
+        """'rgbd_dataset_freiburg1_xyz' -> 'xyz' (the paper's fr1 rows)."""
+        prefix = "rgbd_dataset_freiburg1_"
+        return name[len(prefix):] if name in TUM_FR1_SEQUENCES else None
 
     def _discover(self):
         listing = self.config.image_list
