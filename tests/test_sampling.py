@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from autoloop.data.synthetic import SyntheticConfig, generate
 from autoloop.data.tartanair import DEPTH_SCALE, TartanAirSequence
-from autoloop.sampling.clips import load_clip, loop_clip_frames
+from autoloop.sampling.clips import legacy_loop_clip_frames, load_clip
 
 
 @pytest.fixture(scope="module")
@@ -25,10 +25,10 @@ def _matrix(row):
 
 
 def test_loop_clip_frames():
-    assert loop_clip_frames(3, 40, 6, 100) == [3, 4, 5, 40, 41, 42]
-    assert loop_clip_frames(3, 5, 6, 7) == [3, 4, 4, 5, 6, 6]  # runs clipped at j - 1 and at the end
+    assert legacy_loop_clip_frames(3, 40, 6, 100) == [3, 4, 5, 40, 41, 42]
+    assert legacy_loop_clip_frames(3, 5, 6, 7) == [3, 4, 4, 5, 6, 6]  # runs clipped at j - 1 and at the end
     with pytest.raises(ValueError, match="not inside"):
-        loop_clip_frames(5, 3, 4, 10)
+        legacy_loop_clip_frames(5, 3, 4, 10)
 
 
 def test_clip_units_follow_dpvo(sequence):

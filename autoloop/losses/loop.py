@@ -37,7 +37,8 @@ import torch
 from autoloop.geometry import SE3
 from autoloop.losses.pose import alignment_scale
 
-__all__ = ["DEFAULT_DELTA", "huber", "loop_residuals", "loop_loss", "relative_poses", "clip_loop_loss"]
+__all__ = ["DEFAULT_DELTA", "huber", "loop_residuals", "loop_loss", "relative_poses", "loop_targets_in_clip_units",
+           "clip_loop_loss"]
 
 #: default Huber threshold on the SE3 log norm (see the module docstring)
 DEFAULT_DELTA = 1.0
@@ -96,6 +97,25 @@ def relative_poses(world_to_camera: SE3, loop_pairs: torch.Tensor) -> SE3:
     return world_to_camera[a] * world_to_camera[b].inv()
 
 
+def loop_targets_in_clip_units(gt_rel: SE3, clip_scale: float | torch.Tensor) -> SE3:
+    """The loss targets of a clip's loop pairs: ``G_ab`` with its translation in clip units.
+
+    This is the one place where the database's metric ``G_ab`` is scaled: clips
+    (``autoloop.sampling.Clip``) keep ``G_ab`` metric together with their ``metric_to_clip``
+    factor, ``clip_loop_loss`` calls this, and ``Clip.loop_relative_gt`` shows its result.
+
+    Args:
+        gt_rel: SE3 (N,) ground-truth ``G_ab = C_a^-1 C_b`` in the database's metric units.
+        clip_scale: the factor the loader multiplied the clip's metric translations by.
+
+    Returns:
+        SE3 (N,) in clip units.
+    """
+    if isinstance(clip_scale, torch.Tensor):
+        clip_scale = clip_scale.to(gt_rel.data)
+    return gt_rel.scale(clip_scale)
+
+
 def _check_pairs(loop_pairs: torch.Tensor, n: int) -> torch.Tensor:
     if not isinstance(loop_pairs, torch.Tensor) or loop_pairs.dtype not in (torch.int32, torch.int64):
         raise TypeError("clip loop loss: loop_pairs must be an integer tensor of shape (N, 2)")
@@ -144,7 +164,5 @@ def clip_loop_loss(
     scale = alignment_scale(poses_gt.inv().translation(), pred_c2w.translation())
     aligned = pred_c2w.scale(scale).inv()  # back to world-to-camera, translations rescaled
     pred_rel = relative_poses(aligned, pairs)
-    if isinstance(clip_scale, torch.Tensor):
-        clip_scale = clip_scale.to(loop_gt_rel.data)
-    gt_rel = loop_gt_rel.to(poses.data).scale(clip_scale)
+    gt_rel = loop_targets_in_clip_units(loop_gt_rel.to(poses.data), clip_scale)
     return loop_loss(pred_rel, gt_rel, delta)

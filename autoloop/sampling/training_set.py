@@ -1,0 +1,265 @@
+"""``TrainingSet``: the sequences, loop pairs and frame graphs a fine-tuning run samples from.
+
+``TrainingSet.build`` checks everything before training starts and raises :class:`DataError`
+naming the problem: a database built from other data (a sequence with pairs missing from the
+roots, or with another frame count), a sequence without depth, malformed poses, no usable
+pair at all. ``sample(generator)`` draws one clip with every random choice (loop or plain
+clip, which pair or start frame, the walk, the augmentation) from that generator, so a run
+resumed with the generator's saved state draws the same clips.
+
+Sequences used: those under the roots that hold at least one database pair surviving the
+filters (held-out DPVO test trajectories excluded); plain clips come from the same sequences.
+Pairs used: pairs with a ground-truth pose whose stored ground-truth overlap is at least
+``min_gt_overlap`` and whose frames are not among the database's bad frames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from autoloop.data.tartanair import DatasetError, TartanAirSequence
+from autoloop.loops.database import LoopDatabase, LoopDatabaseError, LoopPair
+from autoloop.sampling.clips import Clip, load_clip
+from autoloop.sampling.config import DataError, SamplingConfig
+from autoloop.sampling.frame_graph import FrameGraph, frame_graph
+from autoloop.sampling.sequences import find_training_sequences
+from autoloop.sampling.walk import loop_clip_frames, plain_clip_frames, randint
+
+__all__ = ["TrainingSet", "TrainingSequence"]
+
+
+@dataclass
+class TrainingSequence:
+    """One sequence in use, with its kept pairs and its frame graph.
+
+    Attributes:
+        name: database name.
+        sequence: the reader.
+        pairs: kept loop pairs (i < j).
+        usable: (N,) bool, frames a walk may choose (False: the database's bad frames).
+        graph: the frame graph (distances in this sequence's pixels).
+        band: ``(low, high)`` walk band in this sequence's pixels.
+    """
+
+    name: str
+    sequence: TartanAirSequence
+    pairs: list
+    usable: np.ndarray
+    graph: Optional[FrameGraph] = None
+    band: tuple = (10.0, 75.0)
+
+    def plain_starts(self, margin: int) -> np.ndarray:
+        """Start frames of plain clips: usable i < N − margin (first half when that is empty)."""
+        n = len(self.usable)
+        limit = n - margin if n - margin > 0 else max(1, n // 2)
+        return np.flatnonzero(self.usable[:limit])
+
+
+def _pair_filter(pairs: list[LoopPair], bad: set[int], cfg: SamplingConfig, counts: dict) -> list[LoopPair]:
+    kept = []
+    for p in pairs:
+        if p.gt_relative_pose is None or not np.isfinite(p.gt_relative_pose).all():
+            counts["pairs_without_gt_pose"] += 1
+        elif cfg.min_gt_overlap is not None and p.gt_overlap is None:
+            counts["pairs_without_gt_overlap"] += 1
+        elif cfg.min_gt_overlap is not None and p.gt_overlap < cfg.min_gt_overlap:
+            counts["pairs_below_min_gt_overlap"] += 1
+        elif p.i in bad or p.j in bad:
+            counts["pairs_on_bad_frames"] += 1
+        else:
+            kept.append(p)
+    return kept
+
+
+class TrainingSet:
+    """See the module docstring. Build with :meth:`build`."""
+
+    def __init__(self, config: SamplingConfig, sequences: list[TrainingSequence], summary: dict, fingerprint: str):
+        self.config = config
+        self.sequences = sequences
+        self.summary = summary
+        self._fingerprint = fingerprint
+        self._pair_index = [(s, k) for s, seq in enumerate(sequences) for k in range(len(seq.pairs))]
+        starts = [seq.plain_starts(config.plain_start_margin) for seq in sequences]
+        self._start_index = [(s, int(f)) for s, st in enumerate(starts) for f in st]
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def build(cls, roots: Sequence[str | Path], loops_db: str | Path, config: SamplingConfig, rank: int = 0,
+              world_size: int = 1, progress: bool = False) -> "TrainingSet":
+        """Find the sequences, match and filter the database's pairs, compute or load frame graphs.
+
+        Args:
+            roots: folders of TartanAir-layout sequences (searched recursively).
+            loops_db: the loop database (``scripts/precompute_loops.py``).
+            config: sampling options.
+            rank, world_size: with ``torch.distributed`` initialised, each rank computes the
+                uncached frame graphs of its share of the sequences, then all ranks wait
+                and read the caches.
+            progress: tqdm bar over the frame graphs.
+
+        Raises:
+            DataError: see the module docstring.
+        """
+        roots = [Path(r) for r in roots]
+        kept, excluded = find_training_sequences(roots, config.exclude_dpvo_test, config.exclude)
+        try:
+            db = LoopDatabase.open(loops_db)
+        except LoopDatabaseError as err:
+            raise DataError(str(err)) from err
+        with db:
+            records = {r.name: r for r in db.sequences(status="done")}
+            pairs_by_seq: dict[str, list[LoopPair]] = {}
+            for p in db.pairs():
+                pairs_by_seq.setdefault(p.sequence, []).append(p)
+            bad_by_seq: dict[str, set[int]] = {}
+            for name, frame, _path, _err in db.bad_frames():
+                bad_by_seq.setdefault(name, set()).add(int(frame))
+            digest = hashlib.sha256()
+            digest.update(db.meta.get("config_fingerprint", "").encode())
+            for name in sorted(pairs_by_seq):
+                for p in pairs_by_seq[name]:
+                    digest.update(repr(p.row()).encode())
+            for name in sorted(bad_by_seq):
+                digest.update(f"bad {name} {sorted(bad_by_seq[name])}".encode())
+
+        by_name: dict[str, list] = {}
+        for item in kept:
+            by_name.setdefault(item.name, []).append(item)
+        excluded_names = {item.name for item in excluded}
+        counts = dict(sequences_found=len(kept) + len(excluded), sequences_excluded=len(excluded),
+                      sequences_in_database=len(records), database_sequences_with_pairs=0,
+                      sequences_with_pairs_excluded=0, sequences_missing=0, sequences_frame_count_differs=0,
+                      pairs_in_database=sum(len(v) for v in pairs_by_seq.values()), pairs_of_used_sequences=0,
+                      pairs_without_gt_pose=0, pairs_without_gt_overlap=0, pairs_below_min_gt_overlap=0,
+                      pairs_on_bad_frames=0, pairs_kept=0, sequences_used=0, sequences_without_kept_pairs=0,
+                      frames_used=0, min_gt_overlap=config.min_gt_overlap)
+        problems = []
+        used: list[TrainingSequence] = []
+        for name in sorted(pairs_by_seq):
+            pairs = pairs_by_seq[name]
+            counts["database_sequences_with_pairs"] += 1
+            if name not in by_name:
+                if name in excluded_names:
+                    counts["sequences_with_pairs_excluded"] += 1
+                    continue
+                counts["sequences_missing"] += 1
+                problems.append(f"sequence {name!r} of the database (with {len(pairs)} pairs) is not under "
+                                f"{', '.join(map(str, roots))}")
+                continue
+            candidates = by_name[name]
+            record = records.get(name)
+            if len(candidates) > 1:
+                stored = Path(record.path).resolve() if record is not None and record.path else None
+                match = [c for c in candidates if stored is not None and c.path.resolve() == stored]
+                if len(match) != 1:
+                    raise DataError(f"sequence name {name!r} exists under several roots "
+                                    f"({', '.join(str(c.root) for c in candidates)}); use one root per database")
+                candidates = match
+            folder = candidates[0].path
+            try:
+                seq = TartanAirSequence(folder)
+            except DatasetError as err:
+                raise DataError(f"sequence {name!r}: {err}") from err
+            expected = record.num_frames if record is not None else None
+            top = max(p.j for p in pairs)
+            if (expected is not None and expected != len(seq)) or top >= len(seq):
+                counts["sequences_frame_count_differs"] += 1
+                problems.append(f"{folder}: {len(seq)} frames, but the database has {expected} frames for {name!r} "
+                                f"(pairs up to frame {top}); it was built from other data")
+                continue
+            if seq.depth_paths is None:
+                raise DataError(f"{folder}: no depth_left/*.npy; training needs metric depth (float32 .npy z-depth "
+                                f"in metres, one per image)")
+            counts["pairs_of_used_sequences"] += len(pairs)
+            bad = bad_by_seq.get(name, set())
+            good = _pair_filter(pairs, bad, config, counts)
+            if not good:
+                counts["sequences_without_kept_pairs"] += 1
+                continue
+            usable = np.ones(len(seq), dtype=bool)
+            usable[[f for f in bad if 0 <= f < len(seq)]] = False
+            factor = config.size_factor(*seq.image_size)
+            used.append(TrainingSequence(name, seq, good, usable,
+                                         band=(config.walk_min_flow * factor, config.walk_max_flow * factor)))
+        if problems and not config.allow_missing_sequences:
+            more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
+            raise DataError(f"{loops_db}: the loop database does not match the data: " + "; ".join(problems[:5]) + more
+                            + " (set sampling.allow_missing_sequences=true to skip such sequences)")
+        counts["pairs_kept"] = sum(len(s.pairs) for s in used)
+        counts["sequences_used"] = len(used)
+        counts["frames_used"] = sum(len(s.sequence) for s in used)
+        if not used:
+            raise DataError(f"{loops_db}: no usable loop pair for training ({_describe(counts)})")
+
+        cls._load_graphs(used, config, rank, world_size, progress)
+        for s in used:
+            digest.update(f"seq {s.name} {len(s.sequence)} {len(s.sequence.depth_paths)}".encode())
+        return cls(config, used, counts, digest.hexdigest())
+
+    @staticmethod
+    def _load_graphs(used: list[TrainingSequence], config: SamplingConfig, rank: int, world_size: int,
+                     progress: bool) -> None:
+        import torch.distributed as dist
+
+        distributed = world_size > 1 and dist.is_available() and dist.is_initialized()
+        if distributed:  # each rank fills the caches of its share, then everyone reads them
+            for k, s in enumerate(used):
+                if k % world_size == rank:
+                    frame_graph(s.sequence, config)
+            dist.barrier()
+        items = used
+        if progress and rank == 0:
+            from tqdm import tqdm
+
+            items = tqdm(used, desc="frame graphs", unit="seq")
+        for s in items:
+            s.graph = frame_graph(s.sequence, config)
+
+    # ------------------------------------------------------------------ use
+    def fingerprint(self) -> str:
+        """Hash of the database (config fingerprint, pairs, bad frames) and of the data used
+        (sequence names and frame counts); a resumed run must see the same one."""
+        return self._fingerprint
+
+    def __len__(self) -> int:
+        """Number of kept loop pairs."""
+        return len(self._pair_index)
+
+    def sample(self, generator: torch.Generator) -> Clip:
+        """One clip; every random choice comes from ``generator``.
+
+        With probability ``loop_clip_share`` a loop clip (a uniformly chosen kept pair, frames
+        walked around both of its frames), otherwise a plain clip (DPVO's forward walk from a
+        uniformly chosen start frame of any used sequence), without loop pairs.
+        """
+        cfg = self.config
+        loop = bool(torch.rand((), generator=generator, dtype=torch.float64) < cfg.loop_clip_share)
+        if loop:
+            s, k = self._pair_index[randint(len(self._pair_index), generator)]
+            seq = self.sequences[s]
+            pair = seq.pairs[k]
+            frames = loop_clip_frames(seq.graph, pair.i, pair.j, cfg.num_frames, *seq.band, generator, seq.usable)
+            in_clip = [(p.i, p.j, p.gt_relative_pose) for p in seq.pairs]
+        else:
+            s, start = self._start_index[randint(len(self._start_index), generator)]
+            seq = self.sequences[s]
+            frames = plain_clip_frames(seq.graph, start, cfg.num_frames, *seq.band, generator, seq.usable)
+            in_clip = []
+        return load_clip(seq.sequence, frames, in_clip, augment=cfg.augment, generator=generator, name=seq.name,
+                         is_loop_clip=loop)
+
+    def describe(self) -> str:
+        """One line of the summary counts (for logs)."""
+        return _describe(self.summary)
+
+
+def _describe(counts: dict) -> str:
+    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items())
