@@ -16,10 +16,12 @@ force_resume: false  # resume although config/data differ from the checkpoint's;
 curriculum_file: curriculum.yaml
 curriculum: {}       # e.g. {kind: constant, w0: 0.5}; see configs/curriculum.yaml for every key
 
-sampling:            # the clip sampler (autoloop.sampling.SamplingConfig)
-  num_frames: 15     # frames per clip (DPVO: 15)
-  plain_fraction: 0.0   # share of plain clips without loop pairs (no loop loss)
-  min_gt_overlap: 0.3   # train only on pairs whose ground-truth overlap is >= this (null: all)
+sampling:            # the clip sampler (autoloop.sampling.SamplingConfig; every key documented there)
+  num_frames: 15       # frames per clip (DPVO: 15)
+  loop_clip_share: 0.75  # share of loop clips; the rest are plain DPVO clips without loop loss
+  min_gt_overlap: 0.5   # train only on pairs whose ground-truth overlap is >= this (null: every pair)
+  augment:
+    enabled: true       # DPVO's colour jitter / grayscale / invert / zoom, seeded from the clip's generator
 
 model:
   iterations: 18             # update/BA iterations per clip (DPVO: 18)

@@ -13,10 +13,12 @@ force_resume: false  # --force
 curriculum_file: curriculum.yaml   # DDPG agent, w0 = 0.1
 curriculum: {}       # no overrides
 
-sampling:
-  num_frames: 10       # 8 initial frames + 2 added during the iterations
-  plain_fraction: 0.0  # loop clips only
-  min_gt_overlap: 0.3  # ground-truth overlap filter
+sampling:            # the clip sampler (autoloop.sampling.SamplingConfig; every key documented there)
+  num_frames: 10       # frames per clip: 8 initial frames + 2 added during the iterations
+  loop_clip_share: 1.0  # share of loop clips; the rest are plain DPVO clips without loop loss
+  min_gt_overlap: 0.5   # train only on pairs whose ground-truth overlap is >= this (null: every pair)
+  augment:
+    enabled: true       # DPVO's colour jitter / grayscale / invert / zoom, seeded from the clip's generator
 
 model:
   iterations: 10             # 8 iterations on the initial graph, then 2 growing it

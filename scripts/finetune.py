@@ -8,9 +8,14 @@
 A thin wrapper over ``autoloop.train.main``; ``--help`` lists every option.
 """
 
+import os
 import sys
 
-from autoloop.train.cli import cli
+# idle OpenMP threads sleep instead of spinning: on a busy machine spinning threads made a
+# tiny-config step ~10x slower here (set before torch loads its OpenMP runtime)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from autoloop.train.cli import cli  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(cli())

@@ -9,34 +9,13 @@ ground-truth overlap, a share of plain clips of consecutive frames.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
+from autoloop.sampling.config import DataError, SamplingConfig
+
 __all__ = ["DataError", "SamplingConfig", "TrainingSet"]
-
-
-class DataError(ValueError):
-    """The training data cannot be used; the message names the file and the problem."""
-
-
-@dataclass(frozen=True)
-class SamplingConfig:
-    """Which clips the trainer sees."""
-
-    #: frames per clip (DPVO: 15)
-    num_frames: int = 15
-    #: share of plain clips (no loop pair, no loop loss)
-    plain_fraction: float = 0.0
-    #: train only on pairs whose ground-truth overlap is at least this (null: every pair)
-    min_gt_overlap: float | None = 0.3
-
-    def __post_init__(self) -> None:
-        if self.num_frames < 2:
-            raise ValueError(f"num_frames must be >= 2, got {self.num_frames}")
-        if not 0.0 <= self.plain_fraction <= 1.0:
-            raise ValueError(f"plain_fraction must be in [0, 1], got {self.plain_fraction}")
 
 
 class TrainingSet:
@@ -91,19 +70,20 @@ class TrainingSet:
         return self._fingerprint
 
     def sample(self, generator: torch.Generator):
-        from autoloop.sampling.clips import crop_to_multiple, load_clip, loop_clip_frames
+        from autoloop.sampling.clips import load_clip
 
-        plain = float(torch.rand((), generator=generator)) < self.config.plain_fraction
+        plain = float(torch.rand((), generator=generator)) >= self.config.loop_clip_share
         pair = self.pairs[int(torch.randint(len(self.pairs), (), generator=generator))]
         sequence = self.sequences[pair.sequence]
-        n = self.config.num_frames
+        n, length = self.config.num_frames, len(sequence)
         if plain:
-            start = int(torch.randint(max(len(sequence) - n, 1), (), generator=generator))
-            frames = list(range(start, start + n))
+            start = int(torch.randint(max(length - n, 1), (), generator=generator))
+            frames = [min(start + k, length - 1) for k in range(n)]
             in_clip = []
-        else:
-            frames = loop_clip_frames(pair.i, pair.j, n, len(sequence))
+        else:  # consecutive runs from a and from b
+            half = n // 2
+            frames = [min(pair.i + k, pair.j - 1) for k in range(half)]
+            frames += [min(pair.j + k, length - 1) for k in range(n - half)]
             in_clip = [(p.i, p.j, p.gt_relative_pose) for p in self.pairs if p.sequence == pair.sequence]
-        clip = crop_to_multiple(load_clip(sequence, frames, in_clip))
-        clip.is_loop_clip = bool(clip.loop_pairs.shape[0] > 0)
-        return clip
+        return load_clip(sequence, frames, in_clip, augment=self.config.augment, generator=generator,
+                         name=pair.sequence, is_loop_clip=not plain)

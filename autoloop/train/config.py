@@ -26,10 +26,7 @@ import yaml
 from autoloop.config import ConfigError, from_dict, parse_overrides
 from autoloop.curriculum import CurriculumConfig
 
-try:  # the sampling package's own section, once it provides one
-    from autoloop.sampling import SamplingConfig
-except ImportError:  # pragma: no cover - until autoloop.sampling exports it
-    from autoloop.train._interim_sampling import SamplingConfig
+from autoloop.sampling.config import SamplingConfig
 
 __all__ = [
     "CheckpointConfig",

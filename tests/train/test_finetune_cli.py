@@ -1,0 +1,122 @@
+"""End to end: ``scripts/finetune.py`` on generated scenes, its outputs, the saved model, the plot."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+import torch
+from torch import nn
+
+from tests.train._helpers import REPO, run_env, run_finetune
+
+REQUIRED = ("step", "loss", "flow", "pose", "loop", "w_loop", "lr")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(train_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    result = run_finetune(train_data, out, steps=3, sets=["checkpoint.every=1", "checkpoint.keep=2"])
+    return out, result
+
+
+def test_smoke_run_writes_every_output(smoke_run):
+    out, result = smoke_run
+    assert "autoloop backend:" in result.stdout  # the backend line at start
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [0, 1, 2]
+    for r in records:
+        for key in REQUIRED:
+            assert isinstance(r[key], (int, float)) and math.isfinite(r[key]), (key, r)
+    # random weights: step 0 is DPVO's structure-only warm-up (tiny config: 1 step), no pose loss
+    assert records[0]["structure_only"] == 1 and records[0]["pose"] == 0.0 and records[0]["agent_stepped"] == 0
+    assert records[1]["structure_only"] == 0 and records[1]["pose"] > 0 and records[1]["loop_clips"] == 1
+    assert records[1]["loop"] > 0 and records[1]["agent_stepped"] == 1
+    # the weight applied in a step is the one the agent chose after the step before
+    assert records[2]["w_loop"] == records[1]["next_w_loop"]
+    assert records[1]["w_loop"] == pytest.approx(0.1)  # w0 before the agent's first action
+    # checkpoints: every step, the newest 2 kept; config and bare model exported
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_0000002.pt", "step_0000003.pt"]
+    assert (out / "model.pth").is_file() and (out / "config.yaml").is_file()
+    assert not list((out / "checkpoints").glob(".*tmp"))
+
+
+def test_tensorboard_has_the_scalars(smoke_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out, _ = smoke_run
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    for tag in ("loss/total", "loss/flow", "loss/pose", "loss/loop", "curriculum/w_loop", "curriculum/action",
+                "curriculum/noise", "curriculum/reward", "curriculum/q_value", "optim/lr", "optim/grad_norm",
+                "optim/skipped_steps", "data/loop_pairs_per_clip", "time/step_s"):
+        assert tag in tags, tag
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    logged = {e.step: e.value for e in events.Scalars("loss/total")}
+    assert logged == pytest.approx({r["step"]: r["loss"] for r in records}, rel=1e-6)
+
+
+def _module_from_layout(layout: dict) -> nn.Module:
+    """A bare module tree with exactly the parameter names and shapes of upstream's state dict."""
+    root = nn.Module()
+    for key, spec in layout.items():
+        *path, leaf = key.split(".")
+        node = root
+        for part in path:
+            if not hasattr(node, part):
+                node.add_module(part, nn.Module())
+            node = getattr(node, part)
+        node.register_parameter(leaf, nn.Parameter(torch.empty(spec["shape"], dtype=getattr(torch, spec["dtype"]))))
+    return root
+
+
+def test_saved_model_loads_strictly_in_dpvo_layout(smoke_run, fixtures_dir):
+    """model.pth is what upstream's loader reads (torch.load + strict load_state_dict into the
+    94-key tree of dpvo_state_dict.json); the checkpoint loads through autoloop.load_model."""
+    import autoloop
+    from autoloop.model.network import AutoLoopNet
+
+    out, _ = smoke_run
+    layout = json.loads((fixtures_dir / "reference" / "dpvo_state_dict.json").read_text())["state_dict"]
+    assert len(layout) == 94
+    state = torch.load(out / "model.pth", map_location="cpu", weights_only=True)
+    assert list(state) == list(layout) or set(state) == set(layout)
+    upstream_like = _module_from_layout(layout)
+    upstream_like.load_state_dict(state, strict=True)  # raises on any missing/unexpected/mis-shaped key
+    for key, spec in layout.items():
+        assert list(state[key].shape) == spec["shape"] and str(state[key].dtype) == f"torch.{spec['dtype']}"
+
+    checkpoint = out / "checkpoints" / "step_0000003.pt"
+    payload = torch.load(checkpoint, map_location="cpu", weights_only=True)  # training state included
+    assert payload["training"]["step"] == 3 and set(payload["training"]) >= {
+        "optimizer", "scheduler", "controller", "rng", "sampler", "data_fingerprint"}
+    net = autoloop.load_model(checkpoint, model=AutoLoopNet())
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, state[key]), key  # model.pth is the newest checkpoint's weights
+
+
+def test_plot_training_writes_png(smoke_run, tmp_path):
+    out, _ = smoke_run
+    png = tmp_path / "curves.png"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "plot_training.py"), str(out), "--out", str(png)],
+                            cwd=REPO, env=run_env(), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_start_from_weights_skips_the_warm_up(smoke_run, train_data, tmp_path):
+    out, _ = smoke_run
+    run = tmp_path / "from_weights"
+    run_finetune(train_data, run, "--weights", str(out / "model.pth"), steps=1)
+    record = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
+    assert record["structure_only"] == 0 and record["pose"] > 0
+
+
+def test_existing_run_is_not_overwritten(smoke_run, train_data):
+    out, _ = smoke_run
+    result = run_finetune(train_data, out, steps=3, check=False)
+    assert result.returncode == 2 and "--resume" in result.stderr
