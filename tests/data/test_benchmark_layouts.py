@@ -98,6 +98,14 @@ def test_calibration_round_trip_and_depth(generated, layout):
     depth_read = seq.depth(3)
     np.testing.assert_array_equal(depth_read, seq.preprocessor.crop_array(depth))
     assert depth_read.shape == seq.preprocessor.output_size_hw and depth_read.dtype == np.float32
+    # the renderer's truth beside the depth, keyed by image name (what the oracle reads)
+    truth_dir = seq.path / ("depth_autoloop" if layout != "tartanair" else "")
+    lines = [line.split() for line in (truth_dir / "oracle_camera_to_world.txt").read_text().splitlines()
+             if not line.startswith("#")]
+    assert [parts[0] for parts in lines] == [p.stem for p in seq.image_paths]
+    np.testing.assert_allclose(np.array([[float(v) for v in parts[1:]] for parts in lines]), scene.camera_to_world,
+                               atol=1e-15)
+    np.testing.assert_allclose(np.loadtxt(truth_dir / "oracle_intrinsics.txt"), seq.calibration.intrinsics, rtol=1e-12)
     loaded = seq.load_image(3)
     assert loaded.shape == (*seq.preprocessor.output_size_hw, 3) and loaded.dtype == np.uint8
     if d0 is None and layout != "euroc":  # no lens: the file holds the pinhole render exactly

@@ -24,7 +24,10 @@ Intrinsics are the benchmark's own, scaled from its native image size to the ren
 calibration outside the sequence (TUM, ICL-NUIM, TartanAir) and the rendered size differs from
 the native one, ``autoloop_calibration.txt`` holds the scaled calibration (the readers'
 ``calibration_override_file``). Every sequence also gets ``depth_autoloop/<image stem>.npy``:
-float32 z-depth in metres of the *undistorted* (pinhole K) image, for the oracle.
+float32 z-depth in metres of the *undistorted* (pinhole K) image, for the oracle, and beside it
+the renderer's truth keyed by image name (``oracle_camera_to_world.txt``: ``<stem> tx ty tz qx qy
+qz qw``, the rendered camera-to-world; ``oracle_intrinsics.txt``: ``fx fy cx cy`` of the pinhole
+image before any crop), so the oracle check does not go through the reader it checks.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from autoloop.data.synthetic.render import Renderer
 from autoloop.data.trajectory_io import DatasetError, matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = ["LAYOUTS", "NATIVE_CAMERAS", "layout_calibration", "default_sequence_name", "write_layout",
-           "EUROC_T_BS", "KITTI_BASELINES", "frame_timestamps"]
+           "EUROC_T_BS", "KITTI_BASELINES", "frame_timestamps", "write_renderer_truth"]
 
 LAYOUTS = ("tartanair", "kitti", "euroc", "tum", "icl-nuim")
 
@@ -231,6 +234,7 @@ def _write_kitti(scene, folder: Path, calibration: Calibration, compression: int
         _save_depth(depth_dir, f"{i:06d}", depth)
 
     _render_all(scene, calibration, frame, progress)
+    return [f"{i:06d}" for i in range(len(stamps))]
 
 
 def _write_euroc(scene, folder: Path, calibration: Calibration, compression: int, progress: bool) -> None:
@@ -281,6 +285,7 @@ def _write_euroc(scene, folder: Path, calibration: Calibration, compression: int
         _save_depth(depth_dir, str(stamps[i]), depth)
 
     _render_all(scene, calibration, frame, progress)
+    return [str(t) for t in stamps]
 
 
 def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, progress: bool, name: str) -> None:
@@ -301,6 +306,7 @@ def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, 
         _save_depth(depth_dir, names[i], depth)
 
     _render_all(scene, calibration, frame, progress)
+    return names
 
 
 def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, progress: bool, name: str) -> None:
@@ -326,6 +332,16 @@ def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, 
         _save_depth(depth_dir, str(i), depth)
 
     _render_all(scene, calibration, frame, progress)
+    return [str(i) for i in range(n)]
+
+
+def write_renderer_truth(folder: Path, stems: list[str], camera_to_world: np.ndarray, intrinsics) -> None:
+    """The rendered poses by image name and the pinhole intrinsics, in the format of
+    :func:`autoloop.eval.oracle.write_oracle_truth` (the oracle reads its truth from here, not
+    through the reader under test)."""
+    from autoloop.eval.oracle import write_oracle_truth
+
+    write_oracle_truth(folder, stems, camera_to_world, tuple(float(v) for v in intrinsics))
 
 
 def write_layout(scene, layout: str, folder: Path, width: int, height: int, compression: int = 1,
@@ -342,15 +358,16 @@ def write_layout(scene, layout: str, folder: Path, width: int, height: int, comp
     if layout == "kitti":
         if kitti_poses_file is None:
             raise ValueError("write_layout: the kitti layout needs kitti_poses_file")
-        _write_kitti(scene, folder, calibration, compression, progress, kitti_poses_file)
+        stems = _write_kitti(scene, folder, calibration, compression, progress, kitti_poses_file)
     elif layout == "euroc":
-        _write_euroc(scene, folder, calibration, compression, progress)
+        stems = _write_euroc(scene, folder, calibration, compression, progress)
     elif layout == "tum":
-        _write_tum(scene, folder, calibration, compression, progress, name)
+        stems = _write_tum(scene, folder, calibration, compression, progress, name)
     elif layout == "icl-nuim":
-        _write_icl(scene, folder, calibration, compression, progress, name)
+        stems = _write_icl(scene, folder, calibration, compression, progress, name)
     else:
         raise ValueError(f"write_layout: unknown layout {layout!r}; expected one of {', '.join(LAYOUTS[1:])}")
+    write_renderer_truth(folder / "depth_autoloop", stems, scene.camera_to_world, calibration.intrinsics)
     native_size = NATIVE_CAMERAS[layout][0]
     if layout in ("tum", "icl-nuim") and (width, height) != native_size:
         (folder / "autoloop_calibration.txt").write_text(

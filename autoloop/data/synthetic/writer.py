@@ -29,7 +29,13 @@ import yaml
 
 from autoloop.config import to_dict
 from autoloop.data.synthetic.config import WORLD_MIN_BLOCK, SyntheticConfig
-from autoloop.data.synthetic.layouts import NATIVE_CAMERAS, default_sequence_name, layout_calibration, write_layout
+from autoloop.data.synthetic.layouts import (
+    NATIVE_CAMERAS,
+    default_sequence_name,
+    layout_calibration,
+    write_layout,
+    write_renderer_truth,
+)
 from autoloop.data.synthetic.paths import fit_trajectory, generate_path
 from autoloop.data.synthetic.render import Renderer
 from autoloop.data.synthetic.textures import TextureAtlas, build_atlas, faces_worth_tiling
@@ -213,6 +219,8 @@ def generate_sequence(out_dir: str | Path, cfg: SyntheticConfig, index: int, pro
         scene = plan_scene(cfg, index)
         if cfg.layout == "tartanair":
             write_scene(scene, tmp, cfg.png_compression, progress)
+            write_renderer_truth(tmp, [f"{i:06d}_left" for i in range(len(scene.camera_to_world))],
+                                 scene.camera_to_world, scene.intrinsics)
             if (cfg.width, cfg.height) != NATIVE_CAMERAS["tartanair"][0]:
                 # the evaluation reader's config holds the 640x480 camera: say what was rendered
                 (tmp / "autoloop_calibration.txt").write_text(
