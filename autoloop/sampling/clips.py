@@ -106,7 +106,8 @@ def _read_frames(sequence: TartanAirSequence, frame_ids: Sequence[int]):
 def load_clip(sequence: TartanAirSequence, frame_ids: Sequence[int],
               loop_pairs: Sequence[tuple[int, int, np.ndarray]] = (), dtype=torch.float32,
               augment: Optional[AugmentConfig] = None, generator: Optional[torch.Generator] = None,
-              name: str = "", is_loop_clip: Optional[bool] = None) -> Clip:
+              name: str = "", is_loop_clip: Optional[bool] = None,
+              local_pairs: Sequence[tuple[int, int, np.ndarray]] = ()) -> Clip:
     """Read frames of ``sequence``, augment them and bring them into DPVO's training units.
 
     Args:
@@ -120,6 +121,8 @@ def load_clip(sequence: TartanAirSequence, frame_ids: Sequence[int],
         generator: source of the augmentation's draws (required with augmentation).
         name: the sequence's name.
         is_loop_clip: recorded on the clip (default: whether it has loop pairs).
+        local_pairs: ``(position_a, position_b, gt_relative_pose)`` given by clip position
+            (first in the clip's list; ``loop_pairs`` adds any other pair not already there).
 
     Raises:
         DataError: no depth, an unreadable image or depth map, a non-finite pose.
@@ -145,11 +148,19 @@ def load_clip(sequence: TartanAirSequence, frame_ids: Sequence[int],
     index: dict[int, int] = {}
     for k, frame in enumerate(frame_ids):
         index.setdefault(int(frame), k)
-    local, relative = [], []
+    local, relative, seen = [], [], set()
+    for ka, kb, pose in local_pairs:
+        if not (0 <= ka < len(frame_ids) and 0 <= kb < len(frame_ids)) or frame_ids[ka] == frame_ids[kb]:
+            raise ValueError(f"load_clip: local pair ({ka}, {kb}) does not name two frames of the clip")
+        local.append((int(ka), int(kb)))
+        relative.append(np.asarray(pose, dtype=np.float64))
+        seen.add((int(frame_ids[ka]), int(frame_ids[kb])))
     for frame_a, frame_b, pose in loop_pairs:
-        if frame_a in index and frame_b in index and frame_a != frame_b:
+        if (frame_a in index and frame_b in index and frame_a != frame_b
+                and (int(frame_a), int(frame_b)) not in seen):
             local.append((index[frame_a], index[frame_b]))
             relative.append(np.asarray(pose, dtype=np.float64))
+            seen.add((int(frame_a), int(frame_b)))
     loop_relative = torch.as_tensor(np.array(relative).reshape(-1, 7), dtype=dtype)
     pairs = torch.tensor(local, dtype=torch.long).reshape(-1, 2)
     return crop_to_multiple(Clip(

@@ -62,6 +62,46 @@ class TrainingSequence:
         return np.flatnonzero(self.usable[:limit])
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def check_frame_files(seq: TartanAirSequence, skip: set[int]) -> None:
+    """Cheap whole-sequence check before training: every image is a complete PNG (signature at
+    the start, IEND chunk at the end: catches empty, truncated and non-PNG files) and every depth
+    map's ``.npy`` header gives the image size. Frames in ``skip`` (the database's bad frames)
+    are not checked, since walks never use them.
+
+    Raises:
+        DataError: naming the first bad file and the frame.
+    """
+    for k, path in enumerate(seq.image_paths):
+        if k in skip:
+            continue
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(8)
+                fh.seek(0, 2)
+                size = fh.tell()
+                fh.seek(max(0, size - 8))
+                tail = fh.read(8)
+        except OSError as err:
+            raise DataError(f"{path}: frame {k} cannot be read ({err})") from err
+        if head != _PNG_SIGNATURE or tail != _PNG_END:
+            raise DataError(f"{path}: frame {k} is not a complete PNG image (empty, truncated or another format); "
+                            f"fix or remove the frame (and rebuild the loop database)")
+    for k, path in enumerate(seq.depth_paths or []):
+        if k in skip:
+            continue
+        try:
+            depth = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise DataError(f"{path}: frame {k} depth map cannot be read ({err})") from err
+        if depth.ndim != 2 or (depth.shape[1], depth.shape[0]) != seq.image_size:
+            raise DataError(f"{path}: frame {k} depth map is {depth.shape}, expected (H, W) = "
+                            f"({seq.image_size[1]}, {seq.image_size[0]}) like the images")
+
+
 def _pair_filter(pairs: list[LoopPair], bad: set[int], cfg: SamplingConfig, counts: dict) -> list[LoopPair]:
     kept = []
     for p in pairs:
@@ -184,6 +224,7 @@ class TrainingSet:
             if not good:
                 counts["sequences_without_kept_pairs"] += 1
                 continue
+            check_frame_files(seq, bad)
             usable = np.ones(len(seq), dtype=bool)
             usable[[f for f in bad if 0 <= f < len(seq)]] = False
             factor = config.size_factor(*seq.image_size)
@@ -246,15 +287,17 @@ class TrainingSet:
             s, k = self._pair_index[randint(len(self._pair_index), generator)]
             seq = self.sequences[s]
             pair = seq.pairs[k]
-            frames = loop_clip_frames(seq.graph, pair.i, pair.j, cfg.num_frames, *seq.band, generator, seq.usable)
+            frames, (ka, kb) = loop_clip_frames(seq.graph, pair.i, pair.j, cfg.num_frames, *seq.band, generator,
+                                                seq.usable, with_positions=True)
+            anchor = [(ka, kb, pair.gt_relative_pose)]
             in_clip = [(p.i, p.j, p.gt_relative_pose) for p in seq.pairs]
         else:
             s, start = self._start_index[randint(len(self._start_index), generator)]
             seq = self.sequences[s]
             frames = plain_clip_frames(seq.graph, start, cfg.num_frames, *seq.band, generator, seq.usable)
-            in_clip = []
+            anchor, in_clip = [], []
         return load_clip(seq.sequence, frames, in_clip, augment=cfg.augment, generator=generator, name=seq.name,
-                         is_loop_clip=loop)
+                         is_loop_clip=loop, local_pairs=anchor)
 
     def describe(self) -> str:
         """One line of the summary counts (for logs)."""

@@ -59,25 +59,34 @@ def dpvo_walk(graph: FrameGraph, start: int, count: int, low: float, high: float
     return frames
 
 
-def _segment(graph, anchor, count, low, high, generator, usable) -> list[int]:
+def _segment(graph, anchor, count, low, high, generator, usable) -> tuple[list[int], int]:
     """``count`` frames holding ``anchor`` with at least one walked frame on each side of it
-    (``count >= 3``): a random number before it (walked backward), the rest after it."""
+    (``count >= 3``): a random number before it (walked backward), the rest after it; also
+    the anchor's position."""
     before = 1 + randint(count - 2, generator)  # 1 .. count - 2
     after = count - 1 - before  # >= 1
     back = dpvo_walk(graph, anchor, before + 1, low, high, generator, backward=True, usable=usable)
     ahead = dpvo_walk(graph, anchor, after + 1, low, high, generator, usable=usable)
-    return back[::-1] + ahead[1:]
+    return back[::-1] + ahead[1:], before
 
 
 def loop_clip_frames(graph: FrameGraph, a: int, b: int, num_frames: int, low: float, high: float,
-                     generator: torch.Generator, usable: Optional[np.ndarray] = None) -> list[int]:
+                     generator: torch.Generator, usable: Optional[np.ndarray] = None,
+                     with_positions: bool = False):
     """Frames of a loop clip for the pair (a, b): ``num_frames // 2`` walked around a, then the
-    rest walked around b, each loop frame with ordinary frames before and after it."""
+    rest walked around b, each loop frame with ordinary frames before and after it.
+
+    Returns:
+        the frame list; with ``with_positions`` also the clip positions ``(ka, kb)`` of a and b
+        (a walk may revisit a frame, so the first occurrence need not be the anchor).
+    """
     if num_frames < 6:
         raise ValueError(f"a loop clip needs >= 6 frames (3 around each loop frame), got {num_frames}")
     first = num_frames // 2
-    return (_segment(graph, a, first, low, high, generator, usable)
-            + _segment(graph, b, num_frames - first, low, high, generator, usable))
+    seg_a, ka = _segment(graph, a, first, low, high, generator, usable)
+    seg_b, kb = _segment(graph, b, num_frames - first, low, high, generator, usable)
+    frames = seg_a + seg_b
+    return (frames, (ka, first + kb)) if with_positions else frames
 
 
 def plain_clip_frames(graph: FrameGraph, start: int, num_frames: int, low: float, high: float,
