@@ -1,11 +1,16 @@
-"""Plan, render and write synthetic sequences in the TartanAir layout, atomically and resumably.
+"""Plan, render and write synthetic sequences, atomically and resumably.
 
-Each sequence ``<out>/<world>_<path>_<index:03d>/`` holds::
+In the default TartanAir layout each sequence ``<out>/<world>_<path>_<index:03d>/`` holds::
 
     image_left/000000_left.png        RGB scene, written by OpenCV (BGR channel order in memory)
     depth_left/000000_left_depth.npy  float32 z-depth in metres
     pose_left.txt                     camera-to-world, NED rows ``tx ty tz qx qy qz qw``
+    oracle_camera_to_world.txt, oracle_intrinsics.txt   the renderer's truth by image name
+    autoloop_calibration.txt          only when not 640x480: the scaled camera ``fx fy cx cy``
     synthetic.yaml                    the config and index that produced it
+
+``layout: kitti | euroc | tum | icl-nuim`` writes a benchmark's own layout instead
+(:mod:`autoloop.data.synthetic.layouts`).
 
 The poses written are the exact poses rendered, converted once by
 :func:`autoloop.data.trajectory_io.camera_frame_to_ned`, so :class:`TartanAirSequence` gives them
