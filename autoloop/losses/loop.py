@@ -16,11 +16,15 @@ poses ``P = C^-1`` give ``T_ab = P_a P_b^-1``.
 
 Units (``clip_loop_loss``): the database stores ``G_ab`` in its sequences' metric units; the
 data loader rescales each clip (DPVO: translations times ``0.7 * q98(inverse depth)`` after
-the dataset's own depth scale), so ``G_ab``'s translation is multiplied by ``clip_scale``,
-the same factor the loader applied to the clip's ground-truth translations. The monocular
-prediction has an arbitrary scale, so its camera-to-world translations are multiplied by
-the pose loss's fitted scale (``autoloop.losses.pose.alignment_scale``: detached, <= 10)
-between the clip's predicted and ground-truth camera centres, exactly as the pose loss does.
+the dataset's own depth scale), and ``loop_targets_in_clip_units`` multiplies ``G_ab``'s
+translation by ``clip_scale``, the same factor the loader applied to the clip's ground-truth
+translations. That function is the only place the scale is applied: a sampled clip
+(``autoloop.sampling.Clip``) keeps ``G_ab`` metric with its ``metric_to_clip``, and
+``Clip.loop_targets()`` hands both to the loss, so the clip's ground-truth poses give a loop
+loss of 0 (tested). The monocular prediction has an arbitrary scale, so its camera-to-world
+translations are multiplied by the pose loss's fitted scale
+(``autoloop.losses.pose.alignment_scale``: detached, <= 10) between the clip's predicted and
+ground-truth camera centres, exactly as the pose loss does.
 
 Default ``delta = 1.0``: translations are in clip-normalised units (the loader makes the
 near scene depth about one unit) and rotations in radians, so a residual of 1 is a

@@ -221,3 +221,54 @@ def test_reference_helpers_round_trip():
     np.testing.assert_allclose(from_data(to_data(m)), m, atol=1e-12)
     xi = np.array([0.3, -0.2, 0.5, 0.4, -1.0, 0.7])
     np.testing.assert_allclose(log_se3(exp_se3(xi)), xi, atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def loop_scene(tmp_path_factory):
+    from autoloop.data.synthetic import SyntheticConfig, generate
+
+    (folder,) = generate(tmp_path_factory.mktemp("loop_scene"),
+                         SyntheticConfig(frames=40, width=64, height=48, seed=9, path="loop", laps=2))
+    return folder
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-24), (torch.float32, 1e-10)])
+def test_ground_truth_poses_of_a_sampled_clip_give_zero_loop_loss(loop_scene, dtype, tol):
+    """The clip keeps G_ab metric and the loss scales it once: at the clip's own ground truth the
+    loop loss vanishes (to rounding); scaling G_ab a second time would not."""
+    from scipy.spatial.transform import Rotation
+
+    from autoloop.data.tartanair import TartanAirSequence
+    from autoloop.losses.loop import loop_targets_in_clip_units
+    from autoloop.losses.total import LoopTargets
+    from autoloop.sampling import AugmentConfig
+    from autoloop.sampling.clips import load_clip
+
+    seq = TartanAirSequence(loop_scene)
+
+    def metric_relative(i, j):  # independent: matrices of the reader's camera-to-world rows
+        mats = []
+        for row in seq.camera_to_world_np[[i, j]]:
+            m = np.eye(4)
+            m[:3, :3] = Rotation.from_quat(row[3:]).as_matrix()
+            m[:3, 3] = row[:3]
+            mats.append(m)
+        rel = np.linalg.inv(mats[0]) @ mats[1]
+        return np.concatenate([rel[:3, 3], Rotation.from_matrix(rel[:3, :3]).as_quat()])
+
+    frames = [1, 2, 4, 5, 21, 22, 24, 25]
+    pairs = [(2, 22, metric_relative(2, 22)), (4, 25, metric_relative(4, 25))]
+    augment = AugmentConfig(color_prob=1.0, zoom_prob=1.0)  # augmentation must not change the poses
+    clip = load_clip(seq, frames, pairs, dtype=dtype, augment=augment, generator=torch.Generator().manual_seed(0))
+    assert clip.loop_pairs.tolist() == [[1, 5], [2, 7]] and clip.metric_to_clip != pytest.approx(1.0, abs=0.05)
+    targets = clip.loop_targets()
+    assert isinstance(targets, LoopTargets)
+    truth = clip.world_to_camera
+    loss = clip_loop_loss(truth, truth, targets.pairs, targets.gt_rel, targets.clip_scale)
+    assert loss.dtype == dtype and 0.0 <= loss.item() <= tol
+    # the clip's view of the targets is the same single conversion
+    np.testing.assert_allclose(clip.loop_relative_gt.data.double().numpy(),
+                               loop_targets_in_clip_units(targets.gt_rel, targets.clip_scale).data.double().numpy())
+    # the old double scaling (targets already in clip units, scaled again) is clearly wrong
+    twice = clip_loop_loss(truth, truth, targets.pairs, clip.loop_relative_gt, clip.metric_to_clip)
+    assert twice.item() > 1e-4
