@@ -362,3 +362,11 @@ def test_tartanair_validation_names_match_other_folder_depths(fixtures_dir, tmp_
 ])
 def test_paper_row_names(name, sequence, paper, tmp_path):
     assert DATASETS[name](tmp_path, load_eval_config(name)).paper_name(sequence) == paper
+
+
+def test_euroc_sensor_resolution_must_match_the_images(bench, tmp_path):
+    folder = _euroc_tree(bench, tmp_path)
+    first = folder / "mav0/cam0/data/1403715273262142976.png"
+    cv2.imwrite(str(first), np.zeros((240, 376, 3), np.uint8))  # half-size images with the full-size calibration
+    with pytest.raises(DatasetError, match=r"resolution \[752, 480\] .* images are 376x240"):
+        EurocDataset(folder.parent, EurocConfig()).sequence("V1_01_easy").calibration

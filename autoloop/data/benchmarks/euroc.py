@@ -192,6 +192,12 @@ class EurocSequence(BenchmarkSequence):
             raise DatasetError(f"{path}: distortion_model {model!r} not supported (expected radial-tangential)")
         coeffs = data.get("distortion_coefficients")
         distortion = np.asarray(coeffs, dtype=np.float64) if coeffs is not None else None
+        resolution = data.get("resolution")
+        if resolution is not None and tuple(int(v) for v in resolution) != self.image_size_hw[::-1]:
+            raise DatasetError(
+                f"{path}: resolution {list(resolution)} (width, height) but the images are "
+                f"{self.image_size_hw[1]}x{self.image_size_hw[0]}; the calibration does not belong to them"
+            )
         try:
             return Calibration(intrinsics, distortion)
         except ValueError as err:
