@@ -13,7 +13,7 @@ camera_height: 1.5
 clearance: null       # null = world default (room 1.0 m, street 2.5 m)
 wobble: 1.0
 trajectory_file: null # e.g. ../shared/data/trajectories/tartanair/office_P000/P000.txt
-trajectory_format: tartanair
+trajectory_format: tartanair  # tum | kitti | tartanair | euroc (ASL state_groundtruth_estimate0/data.csv, body -> cam0 by T_BS)
 trajectory_stride: 1
 fit_trajectory: true
 trajectory_extent: 16.0

@@ -226,3 +226,37 @@ def test_cli_layout(tmp_path):
     assert sorted(p.name for p in (out / "living_room_traj0_frei_png").iterdir()) == [
         "associations.txt", "autoloop_calibration.txt", "depth", "depth_autoloop", "livingRoom0.gt.freiburg", "rgb",
         "synthetic.yaml"]
+
+
+@pytest.mark.parametrize("layout, source, fmt", [
+    ("euroc", "data/benchmarks/euroc/V2_02_medium/data_first1000.csv", "euroc"),
+    ("tum", "data/trajectories/tum/fr1_xyz/freiburg1_xyz-groundtruth.txt", "tum"),
+])
+def test_layouts_along_real_trajectories(fixtures_dir, tmp_path, layout, source, fmt):
+    """Rendered along a real trajectory: the read-back camera motion is the real camera's (frame-to-frame
+    rotations are unchanged by the fit's rotation, scale and shift). For EuRoC that needs the body
+    poses moved to cam0 by T_BS (the body's own relative rotations differ)."""
+    stride = 100
+    cfg = _config(layout, frames=4, trajectory_file=fixtures_dir / source, trajectory_format=fmt,
+                  trajectory_stride=stride)
+    root = tmp_path / layout
+    generate_sequence(root, cfg, 0)
+    ds = get_dataset(layout, root)
+    seq = ds.sequence(ds.sequence_names()[0])
+    stamps, poses = seq.ground_truth_np()
+    times = np.array([t for t, _ in seq.frames(1)])
+    read = poses[np.abs(stamps[:, None] - times[None]).argmin(0)]
+    if fmt == "euroc":
+        rows = np.loadtxt(fixtures_dir / source, delimiter=",", comments="#")[::stride][:4]
+        body = Rotation.from_quat(rows[:, [5, 6, 7, 4]])
+        sensor = yaml.safe_load((root / "MH_01_easy/mav0/cam0/sensor.yaml").read_text().split("\n", 1)[1])
+        t_bs = np.asarray(sensor["T_BS"]["data"]).reshape(4, 4)
+        real = body * Rotation.from_matrix(t_bs[:3, :3])
+    else:
+        rows = np.loadtxt(fixtures_dir / source, comments="#")[::stride][:4]
+        body = real = Rotation.from_quat(rows[:, 4:8])
+    ours = Rotation.from_quat(read[:, 3:])
+    step = lambda r: (r[:-1].inv() * r[1:]).as_matrix()  # noqa: E731
+    np.testing.assert_allclose(step(ours), step(real), atol=1e-6)
+    if fmt == "euroc":
+        assert np.abs(step(body) - step(real)).max() > 1e-3  # T_BS matters for these motions

@@ -65,8 +65,9 @@ class SyntheticConfig:
     wobble: float = 1.0
     #: follow the camera-to-world poses of this file instead of a generated path.
     trajectory_file: Optional[Path] = None
-    #: format of ``trajectory_file``: 'tum', 'kitti' or 'tartanair'.
-    trajectory_format: Literal["tum", "kitti", "tartanair"] = "tartanair"
+    #: format of ``trajectory_file``: 'tum', 'kitti', 'tartanair' or 'euroc' (an ASL
+    #: ``state_groundtruth_estimate0/data.csv``: body poses, moved to cam0 by EuRoC's T_BS).
+    trajectory_format: Literal["tum", "kitti", "tartanair", "euroc"] = "tartanair"
     #: keep every k-th pose of ``trajectory_file``.
     trajectory_stride: int = 1
     #: rotate the trajectory upright, scale its horizontal extent to ``trajectory_extent`` and
@@ -74,7 +75,7 @@ class SyntheticConfig:
     fit_trajectory: bool = True
     #: horizontal extent (largest side of the bounding box) of a fitted trajectory.
     trajectory_extent: float = 16.0
-    #: the trajectory file's up direction: 'format' (TUM: +z, KITTI and TartanAir: -y after the
+    #: the trajectory file's up direction: 'format' (TUM and EuRoC: +z, KITTI and TartanAir: -y after the
     #: NED conversion), 'camera' (opposite of the mean camera y axis) or an axis '+x' ... '-z'.
     trajectory_up: Literal["format", "camera", "+x", "-x", "+y", "-y", "+z", "-z"] = "format"
     #: finest texture resolution in texels per metre at 640 pixels width (scaled with the focal

@@ -102,8 +102,16 @@ def _sequence_folder(out_dir: Path, cfg: SyntheticConfig, name: str) -> Path:
 
 def _trajectory_poses(cfg: SyntheticConfig) -> np.ndarray:
     """The poses of ``cfg.trajectory_file`` (strided, at most ``cfg.frames``), placed in the world."""
-    traj = read_trajectory(cfg.trajectory_file, cfg.trajectory_format)
-    poses = traj.camera_to_world[:: cfg.trajectory_stride]
+    if cfg.trajectory_format == "euroc":
+        from autoloop.data.benchmarks.base import matrices_to_pose_rows, pose_rows_to_matrices
+        from autoloop.data.benchmarks.euroc import read_groundtruth_csv
+        from autoloop.data.synthetic.layouts import EUROC_T_BS
+
+        _, body = read_groundtruth_csv(Path(cfg.trajectory_file))
+        camera_to_world = matrices_to_pose_rows(pose_rows_to_matrices(body) @ EUROC_T_BS)
+    else:
+        camera_to_world = read_trajectory(cfg.trajectory_file, cfg.trajectory_format).camera_to_world
+    poses = camera_to_world[:: cfg.trajectory_stride]
     if cfg.frames > 0:
         poses = poses[: cfg.frames]
     return fit_trajectory(poses, cfg.trajectory_format, cfg.trajectory_up, cfg.trajectory_extent,
