@@ -12,28 +12,23 @@ Exit status: 0 success, 1 some sequence failed, 2 bad input / refused database, 
 
 from __future__ import annotations
 
-import os
+import argparse
+import sys
+from pathlib import Path
+
+from autoloop.utils.cli import add_config_arguments, limit_blas_threads, make_parser, run_cli
 
 # one BLAS thread: the pipeline is parallel across frames and sequences, and spinning BLAS
 # pools slow the small matrix products down when every core is busy (set before numpy loads)
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import signal  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-from pathlib import Path  # noqa: E402
+limit_blas_threads(1)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = make_parser(__doc__)
     p.add_argument("--root", type=Path, help="dataset root: any folder tree of sequences (image_left/*.png, "
                                              "optional pose_left.txt and depth_left/*.npy)")
     p.add_argument("--out", type=Path, required=True, help="database file (SQLite), e.g. loops.db")
-    p.add_argument("--config", type=Path, default=None, help="YAML config (default: configs/loops.yaml values)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override, e.g. --set retrieval.top_k=5 (repeatable)")
+    add_config_arguments(p, "configs/loops.yaml when run from the repository, else the LoopConfig defaults")
     p.add_argument("--descriptor", choices=["vlad-sift", "netvlad"], default=None,
                    help="global descriptor backend (overrides descriptor.backend)")
     p.add_argument("--weights", type=Path, default=None,
@@ -51,48 +46,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip unreadable frames / sequences (recorded in the database) instead of stopping")
     p.add_argument("--gt-filter", type=float, default=None, metavar="X",
                    help="drop pairs whose ground-truth overlap is below X (needs depth and poses)")
-    p.add_argument("--report", action="store_true", help="only print the report of an existing --out database")
+    p.add_argument("--report", action="store_true",
+                   help="print the report of --out (with --root: build or resume it first; without: it must exist)")
     p.add_argument("--export", type=Path, default=None, metavar="FILE",
                    help="export the pairs of --out to FILE (.csv or .json) and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
-def _print_backend() -> None:
-    try:
-        from autoloop.ops._backend import format_backend_info
-
-        print(format_backend_info(), file=sys.stderr)
-    except Exception:  # noqa: BLE001 - informational only
-        try:
-            import autoloop
-
-            print(autoloop.backend_info(), file=sys.stderr)
-        except Exception:  # noqa: BLE001
-            pass
-
-
-def _terminate_like_ctrl_c(signum, frame):
-    raise KeyboardInterrupt  # SIGTERM: stop workers and clean up exactly as on Ctrl-C
-
-
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
-    _print_backend()
-    from autoloop.config import ConfigError, load_config
+    return run_cli(lambda: _run(args), interrupted_message=(
+        f"interrupted: finished sequences are saved in {args.out}; run the same command again to resume"))
+
+
+def _run(args) -> int:
+    from autoloop.config import load_config
     from autoloop.loops.build import LoopBuildError, main as build_main
     from autoloop.loops.config import LoopConfig
     from autoloop.loops.database import LoopDatabase, LoopDatabaseError
 
     try:
-        if args.report or args.export:
-            with LoopDatabase.open(args.out) as db:
-                if args.export:
-                    suffix = args.export.suffix.lower()
-                    if suffix not in (".csv", ".json"):
-                        raise SystemExit(f"--export {args.export}: expected a .csv or .json file name")
+        if args.export or (args.report and args.root is None):
+            if not args.out.is_file():
+                raise LoopDatabaseError(f"{args.out}: loop database not found (pass --root DATA to build it)")
+            if args.export:
+                suffix = args.export.suffix.lower()
+                if suffix not in (".csv", ".json"):
+                    raise ValueError(f"--export {args.export}: expected a .csv or .json file name")
+                with LoopDatabase.open(args.out) as db:
                     (db.export_csv if suffix == ".csv" else db.export_json)(args.export)
                     print(f"exported {len(db)} pairs to {args.export}")
             if args.report:
@@ -102,11 +84,9 @@ def main(argv=None) -> int:
             return 0
 
         if args.root is None:
-            print("error: --root DATA is required to build (or pass --report to report on --out)", file=sys.stderr)
-            return 2
+            raise ValueError("--root DATA is required to build (or pass --report / --export to read --out)")
         if args.resume and not args.out.exists():
-            print(f"error: --resume: {args.out} does not exist (drop --resume to create it)", file=sys.stderr)
-            return 2
+            raise ValueError(f"--resume: {args.out} does not exist (drop --resume to create it)")
         config = args.config
         if config is None and Path("configs/loops.yaml").is_file():
             config = Path("configs/loops.yaml")
@@ -118,20 +98,17 @@ def main(argv=None) -> int:
         if args.netvlad_weights:
             overrides.append(f"descriptor.netvlad_weights={args.netvlad_weights}")
         cfg = load_config(LoopConfig, config, overrides)
+        # the report follows every build (what --report asks for, also on a new --out)
         out = build_main(cfg, args.root, args.out, workers=args.workers, sequences=args.sequences,
                          skip_bad=args.skip_bad, force=args.force, gt_filter=args.gt_filter,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, report=True)
         with LoopDatabase.open(out) as db:
             summary = db.summary()
         print(f"done: {summary['sequences_done']} sequences, {summary['pairs']} pairs -> {out}")
         return 1 if summary["sequences_failed"] else 0
-    except (ConfigError, LoopDatabaseError, LoopBuildError, FileNotFoundError, ValueError) as err:
+    except (LoopDatabaseError, LoopBuildError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 130 if "interrupted" in str(err) else 2
-    except KeyboardInterrupt:
-        print(f"interrupted: finished sequences are saved in {args.out}; run the same command again to resume",
-              file=sys.stderr)
-        return 130
+        return 130 if str(err).startswith("interrupted") else 2
 
 
 if __name__ == "__main__":

@@ -27,13 +27,14 @@ from typing import Optional
 import numpy as np
 
 from autoloop.loops.config import LoopConfig, config_fingerprint
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.database import LoopDatabase, LoopDatabaseError
 from autoloop.loops.workers import CALIBRATION_KEY, Progress, run_processes, run_sequence
 
-__all__ = ["ALGORITHM_VERSION", "LoopBuildError", "main", "fit_codebook", "worker_threads"]
+__all__ = ["ALGORITHM_VERSION", "LoopBuildError", "check_data", "main", "fit_codebook", "worker_threads"]
 
-#: bump when a change of the pipeline changes its pairs (older databases are then refused)
-ALGORITHM_VERSION = 1
+#: bump when a change of the pipeline changes its pairs (older databases are then refused).
+#: 2: verification and ground-truth overlap use the sequence's intrinsics.txt; paths relative to the root
+ALGORITHM_VERSION = 2
 
 
 class LoopBuildError(RuntimeError):
@@ -62,6 +63,49 @@ def _build_meta(cfg: LoopConfig, descriptor_dim: int) -> dict:
         "gt_loop_definition": GT_LOOP_DEFINITION,
         "recall_definition": RECALL_DEFINITION,
     }
+
+
+def check_data(db: LoopDatabase, root: str | Path, found: list[tuple[str, Path]]) -> tuple[list[str], Optional[str]]:
+    """Does the data under ``root`` still match the sequences the database has finished?
+
+    Every 'done' sequence must still be under the root with the same frame count and the same
+    intrinsics (an ``intrinsics.txt`` added, changed or removed changes its pairs). A database
+    whose data moved (another root, same relative layout) passes.
+
+    Args:
+        db: the open database.
+        root: the dataset root of this run.
+        found: ``(name, folder)`` of every sequence under ``root`` (``discover_sequences``).
+
+    Returns:
+        ``(problems, moved_from)``: one line per mismatch naming the sequence (empty when the data
+        match), and the previous root when the data moved (else None).
+    """
+    from autoloop.data.tartanair import sequence_intrinsics
+    from autoloop.loops.sources import IMAGE_DIR, LoopSequence
+
+    folders = dict(found)
+    old_root = db.meta.get("root")
+    problems = []
+    for rec in db.sequences("done"):
+        folder = folders.get(rec.name)
+        if folder is None:
+            problems.append(f"sequence {rec.name!r} is in the database but not under {root}")
+            continue
+        frames = len(list((folder / IMAGE_DIR).glob("*.png")))
+        if frames != rec.num_frames:
+            problems.append(f"sequence {rec.name!r}: {rec.num_frames} frames in the database, {frames} now")
+            continue
+        if rec.intrinsics is not None:
+            size = tuple(rec.image_size) if rec.image_size else LoopSequence(rec.name, folder).image_size
+            now = sequence_intrinsics(folder, (size[1], size[0]))
+            if not np.allclose(now, rec.intrinsics, rtol=0, atol=1e-9):
+                problems.append(f"sequence {rec.name!r}: intrinsics {tuple(rec.intrinsics)} in the database, "
+                                f"{tuple(now)} now (intrinsics.txt added, changed or removed)")
+    moved = old_root is not None and Path(old_root) != Path(root).resolve()
+    if problems and moved:
+        problems.append(f"the database was built under {old_root}")
+    return problems, (old_root if moved and not problems else None)
 
 
 def fit_codebook(descriptor, sequences, cfg: LoopConfig, skip_bad: bool, threads: int):
@@ -183,12 +227,25 @@ def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optiona
         raise LoopBuildError(f"{root}: no sequences (folders with image_left/*.png)"
                              + (f" matching {sequences!r}" if sequences else ""))
     descriptor = create_descriptor(cfg.descriptor)  # fails early, e.g. netvlad without weights
-    db = LoopDatabase.create(out, _build_meta(cfg, descriptor.dim), force=force)
+    meta = _build_meta(cfg, descriptor.dim)
+    db = LoopDatabase.create(out, meta, force=force)
+    problems, moved_from = check_data(db, root, found if sequences is None else discover_sequences(root))
+    if problems and force:
+        db.close()
+        LoopDatabase.remove(out)
+        db = LoopDatabase.create(out, meta)
+    elif problems:
+        db.close()
+        raise LoopDatabaseError(f"{out}: built from other data ({'; '.join(problems[:5])}"
+                                + (f"; {len(problems) - 5} more" if len(problems) > 5 else "")
+                                + "); rerun with --force to discard it and rebuild")
+    db.set_root(root)
     done = db.done_sequences()
     todo = [(name, path) for name, path in found if name not in done]
     log = Progress(0, False)
     log.write(f"loop database {out}: {len(found)} sequences, {len(found) - len(todo)} already done"
-              + (", resuming" if done else ""))
+              + (", resuming" if done else "")
+              + (f" (the data moved from {moved_from}; sequences and frame counts match)" if moved_from else ""))
 
     prefetched: dict[str, dict] = {}  # features the codebook step already extracted
     state = db.codebook()
@@ -204,7 +261,13 @@ def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optiona
                     db.close()
                     raise LoopBuildError(f"{err} (use --skip-bad to skip it)") from None
         log.write(f"fitting the {cfg.descriptor.backend} codebook on frames of {len(seqs)} sequences ...")
-        calibration, seconds, sampled = fit_codebook(descriptor, seqs, cfg, skip_bad, worker_threads(1))
+        try:
+            calibration, seconds, sampled = fit_codebook(descriptor, seqs, cfg, skip_bad, worker_threads(1))
+        except BadFrameError as err:
+            db.close()
+            owner = next((s.name for s in seqs if err.path in s.image_paths), "?")
+            raise LoopBuildError(f"{err} (frame {err.frame} of sequence {owner}); use --skip-bad to skip "
+                                 "unreadable frames") from None
         for (k, frame), feats in sampled.items():
             prefetched.setdefault(seqs[k].name, {})[frame] = feats
         db.store_codebook({**descriptor.state(), CALIBRATION_KEY: calibration.to_array()})
@@ -271,8 +334,8 @@ def _run_all(todo, cfg: LoopConfig, state, out: Path, n_workers: int, skip_bad: 
                              "again to resume") from None
     bars.close()
     if stop is not None:
-        raise LoopBuildError(f"{stop}\n(the database keeps the sequences finished so far; fix the input or use "
-                             "--skip-bad, then rerun to resume)")
+        raise LoopBuildError(f"{stop}; use --skip-bad to skip unreadable frames (the sequences finished so far "
+                             "are kept: fix the input or add --skip-bad, then rerun to resume)")
     if failures:
         print(f"{len(failures)} sequence(s) failed and will be retried by a rerun:\n  " + "\n  ".join(failures),
               file=sys.stderr)

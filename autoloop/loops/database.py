@@ -4,13 +4,15 @@ Schema (version ``SCHEMA_VERSION``)::
 
     meta(key PRIMARY KEY, value)          schema_version, config (JSON), config_fingerprint,
                                           algorithm_version, autoloop_version, descriptor,
-                                          descriptor_dim, gt_loop_definition, created_at
+                                          descriptor_dim, gt_loop_definition, created_at,
+                                          root (absolute dataset root of the last build),
+                                          root_from_database (the root relative to this file)
     codebook(name PRIMARY KEY, dtype, shape, data BLOB)
                                           the descriptor state (VLAD centres / NetVLAD layer)
     sequences(name PRIMARY KEY, path, status 'done'|'failed', num_frames, num_pairs,
               num_candidates, num_verified_attempts, num_bad_frames, num_gt_filtered,
-              has_poses, has_depth, has_intrinsics, time_s, timing (JSON), stats (JSON),
-              error, finished_at)
+              has_poses, has_depth, has_intrinsics, intrinsics (JSON [fx, fy, cx, cy]),
+              image_size (JSON [w, h]), time_s, timing (JSON), stats (JSON), error, finished_at)
     pairs(sequence, i, j, similarity, num_inliers, inlier_ratio, num_matches,
           rel_tx, rel_ty, rel_tz, rel_qx, rel_qy, rel_qz, rel_qw,      verified T_ij (unit t) or NULL
           gt_tx, gt_ty, gt_tz, gt_qx, gt_qy, gt_qz, gt_qw,              ground-truth T_ij or NULL
@@ -18,6 +20,12 @@ Schema (version ``SCHEMA_VERSION``)::
           overlap_estimate,                                             share of i in j (homography)
           PRIMARY KEY(sequence, i, j), CHECK(i < j))
     bad_frames(sequence, frame, path, error, PRIMARY KEY(sequence, frame))
+
+Paths are stored relative to the dataset root (``sequences.path`` is the sequence folder under
+the root, ``bad_frames.path`` the file under the root), so a database moves with its data:
+:attr:`LoopDatabase.root` finds the root again from the database's own location, and
+:meth:`LoopDatabase.sequences` returns absolute paths resolved against it. ``has_intrinsics``
+says the sequence has its own ``intrinsics.txt``; ``intrinsics`` are the ones used either way.
 
 Poses are ``[tx, ty, tz, qx, qy, qz, qw]`` of ``T_ij = (T_w_ci)^-1 · T_w_cj`` (camera j in
 camera i's frame; see ``autoloop.loops.groundtruth``). A sequence's pairs, bad frames and
@@ -27,24 +35,22 @@ database holding whole sequences only; a rerun redoes the sequences that are not
 
 from __future__ import annotations
 
-import csv
-import io
+import itertools
 import json
+import os
 import sqlite3
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
+from autoloop.loops.records import _JSON_COLUMNS, _PAIR_COLUMNS, _POSE, _SEQ_COLUMNS, LoopPair, SequenceRecord
+
 __all__ = ["SCHEMA_VERSION", "LoopDatabaseError", "LoopPair", "SequenceRecord", "LoopDatabase"]
 
-SCHEMA_VERSION = 1
-_POSE = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
-_PAIR_COLUMNS = (["sequence", "i", "j", "similarity", "num_inliers", "inlier_ratio", "num_matches"]
-                 + [f"rel_{c}" for c in _POSE] + [f"gt_{c}" for c in _POSE] + ["gt_overlap", "overlap_estimate"])
-
+SCHEMA_VERSION = 2  # 2: relative paths, per-sequence intrinsics and image size
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS codebook (name TEXT PRIMARY KEY, dtype TEXT NOT NULL, shape TEXT NOT NULL,
@@ -53,7 +59,8 @@ CREATE TABLE IF NOT EXISTS sequences (
     name TEXT PRIMARY KEY, path TEXT, status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
     num_frames INTEGER, num_pairs INTEGER, num_candidates INTEGER, num_verified_attempts INTEGER,
     num_bad_frames INTEGER, num_gt_filtered INTEGER, has_poses INTEGER, has_depth INTEGER,
-    has_intrinsics INTEGER, time_s REAL, timing TEXT, stats TEXT, error TEXT, finished_at TEXT);
+    has_intrinsics INTEGER, intrinsics TEXT, image_size TEXT, time_s REAL, timing TEXT, stats TEXT, error TEXT,
+    finished_at TEXT);
 CREATE TABLE IF NOT EXISTS pairs (
     sequence TEXT NOT NULL, i INTEGER NOT NULL, j INTEGER NOT NULL, similarity REAL NOT NULL,
     num_inliers INTEGER NOT NULL, inlier_ratio REAL NOT NULL, num_matches INTEGER NOT NULL,
@@ -70,76 +77,7 @@ class LoopDatabaseError(RuntimeError):
     """The database file is missing, not a loop database, or incompatible (message says why)."""
 
 
-@dataclass(frozen=True)
-class LoopPair:
-    """One verified loop pair (i < j) of a sequence.
-
-    Attributes:
-        relative_pose: ``(7,)`` verified ``T_ij`` with unit-norm translation, or None.
-        gt_relative_pose: ``(7,)`` ground-truth ``T_ij`` (metres), or None without poses.
-        gt_overlap: ground-truth overlap of i in j, or None without depth.
-        overlap_estimate: GT-free estimate of that overlap from the verified matches.
-    """
-
-    sequence: str
-    i: int
-    j: int
-    similarity: float
-    num_inliers: int
-    inlier_ratio: float
-    num_matches: int
-    relative_pose: Optional[np.ndarray] = None
-    gt_relative_pose: Optional[np.ndarray] = None
-    gt_overlap: Optional[float] = None
-    overlap_estimate: Optional[float] = None
-
-    def row(self) -> tuple:
-        def pose(p):
-            return tuple(float(v) for v in p) if p is not None else (None,) * 7
-
-        return ((self.sequence, int(self.i), int(self.j), float(self.similarity), int(self.num_inliers),
-                 float(self.inlier_ratio), int(self.num_matches)) + pose(self.relative_pose)
-                + pose(self.gt_relative_pose) + (None if self.gt_overlap is None else float(self.gt_overlap),
-                                                 None if self.overlap_estimate is None else float(self.overlap_estimate)))
-
-    @staticmethod
-    def from_row(row: Sequence) -> "LoopPair":
-        rel = None if row[7] is None else np.array(row[7:14], np.float64)
-        gt = None if row[14] is None else np.array(row[14:21], np.float64)
-        return LoopPair(row[0], int(row[1]), int(row[2]), float(row[3]), int(row[4]), float(row[5]),
-                        int(row[6]), rel, gt, row[21], row[22])
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        for key in ("relative_pose", "gt_relative_pose"):
-            d[key] = None if d[key] is None else [float(v) for v in d[key]]
-        return d
-
-
-@dataclass(frozen=True)
-class SequenceRecord:
-    """Status row of one sequence (``timing`` and ``stats`` are decoded JSON)."""
-
-    name: str
-    path: Optional[str]
-    status: str
-    num_frames: int = 0
-    num_pairs: int = 0
-    num_candidates: int = 0
-    num_verified_attempts: int = 0
-    num_bad_frames: int = 0
-    num_gt_filtered: int = 0
-    has_poses: bool = False
-    has_depth: bool = False
-    has_intrinsics: bool = False
-    time_s: float = 0.0
-    timing: dict = field(default_factory=dict)
-    stats: dict = field(default_factory=dict)
-    error: Optional[str] = None
-    finished_at: Optional[str] = None
-
-
-_SEQ_COLUMNS = [f for f in SequenceRecord.__dataclass_fields__]
+_WRITES = itertools.count(1)  # sequence writes of this process (fault-injection counter)
 
 
 class LoopDatabase:
@@ -202,8 +140,7 @@ class LoopDatabase:
                     existing.close()
                 if not force:
                     raise LoopDatabaseError(f"{err}; rerun with --force to discard it and rebuild") from None
-                for suffix in ("", "-journal", "-wal", "-shm"):
-                    Path(str(path) + suffix).unlink(missing_ok=True)
+                cls.remove(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         conn = cls._connect(path)
         db = cls(path, conn)
@@ -214,6 +151,12 @@ class LoopDatabase:
             conn.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
                              [(k, str(v)) for k, v in rows.items()])
         return db
+
+    @staticmethod
+    def remove(path: str | Path) -> None:
+        """Delete a database file and its SQLite side files."""
+        for suffix in ("", "-journal", "-wal", "-shm"):
+            Path(str(path) + suffix).unlink(missing_ok=True)
 
     def close(self) -> None:
         self._conn.close()
@@ -273,6 +216,23 @@ class LoopDatabase:
         return dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
 
     @property
+    def root(self) -> Optional[Path]:
+        """The dataset root: found from this file's location when the data moved with it."""
+        meta = self.meta
+        relative = meta.get("root_from_database")
+        if relative is not None and (self.path.parent / relative).is_dir():
+            return Path(os.path.normpath(self.path.parent.resolve() / relative))
+        return Path(meta["root"]) if meta.get("root") else None
+
+    def set_root(self, root: str | Path) -> None:
+        """Record ``root`` as the dataset root (absolute, and relative to this file)."""
+        root = Path(root).resolve()
+        rel = os.path.relpath(root, self.path.parent.resolve())
+        with self.transaction() as conn:
+            conn.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
+                             [("root", str(root)), ("root_from_database", Path(rel).as_posix())])
+
+    @property
     def config(self) -> dict:
         """The resolved configuration that built the database."""
         return json.loads(self.meta.get("config", "{}"))
@@ -291,14 +251,18 @@ class LoopDatabase:
         if status is not None:
             query, args = query + " WHERE status = ?", (status,)
         out = []
+        root = self.root
         for row in self._conn.execute(query + " ORDER BY name", args):
             rec = dict(zip(_SEQ_COLUMNS, row))
-            rec["timing"] = json.loads(rec["timing"] or "{}")
-            rec["stats"] = json.loads(rec["stats"] or "{}")
+            for key in _JSON_COLUMNS:
+                rec[key] = json.loads(rec[key]) if rec[key] else None
+            rec["timing"], rec["stats"] = rec["timing"] or {}, rec["stats"] or {}
+            if rec["path"] is not None and root is not None:
+                rec["path"] = str(Path(os.path.normpath(root / rec["path"])))
             for key in ("has_poses", "has_depth", "has_intrinsics"):
                 rec[key] = bool(rec[key])
             for key, value in list(rec.items()):
-                if value is None and key not in ("path", "error", "finished_at"):
+                if value is None and key not in ("path", "error", "finished_at", "intrinsics", "image_size"):
                     rec[key] = SequenceRecord.__dataclass_fields__[key].default
             out.append(SequenceRecord(**rec))
         return out
@@ -332,12 +296,14 @@ class LoopDatabase:
         return list(self.pairs(sequence))
 
     def bad_frames(self, sequence: Optional[str] = None) -> list[tuple[str, int, str, str]]:
-        """``(sequence, frame, path, error)`` of the frames skipped with ``--skip-bad``."""
+        """``(sequence, frame, path, error)`` of the frames skipped with ``--skip-bad`` (absolute paths)."""
         query = "SELECT sequence, frame, path, error FROM bad_frames"
         args: tuple = ()
         if sequence is not None:
             query, args = query + " WHERE sequence = ?", (sequence,)
-        return [tuple(r) for r in self._conn.execute(query + " ORDER BY sequence, frame", args)]
+        root = self.root
+        return [(s, f, str(Path(os.path.normpath(root / p))) if root is not None and p else p, e)
+                for s, f, p, e in self._conn.execute(query + " ORDER BY sequence, frame", args)]
 
     def __len__(self) -> int:
         return int(self._conn.execute("SELECT COUNT(*) FROM pairs").fetchone()[0])
@@ -379,8 +345,13 @@ class LoopDatabase:
     def write_sequence(self, record: SequenceRecord, pairs: Sequence[LoopPair],
                        bad_frames: Sequence[tuple[int, str, str]] = ()) -> None:
         """Replace everything of one sequence, atomically (one transaction)."""
+        from autoloop.utils.faults import fault_point
+
         rec = asdict(record)
-        rec["timing"], rec["stats"] = json.dumps(rec["timing"]), json.dumps(rec["stats"])
+        for key in _JSON_COLUMNS:
+            rec[key] = None if rec[key] is None else json.dumps(list(rec[key]) if isinstance(rec[key], tuple)
+                                                                else rec[key])
+        write = next(_WRITES)
         with self.transaction() as conn:
             conn.execute("DELETE FROM pairs WHERE sequence = ?", (record.name,))
             conn.execute("DELETE FROM bad_frames WHERE sequence = ?", (record.name,))
@@ -390,6 +361,7 @@ class LoopDatabase:
                              [(record.name, int(f), str(p), str(e)) for f, p, e in bad_frames])
             conn.execute(f"INSERT OR REPLACE INTO sequences ({', '.join(_SEQ_COLUMNS)}) VALUES "
                          f"({', '.join('?' * len(_SEQ_COLUMNS))})", [rec[c] for c in _SEQ_COLUMNS])
+            fault_point("loops.write", record.name, write)  # tests: die with the transaction open
 
     def update_timing(self, name: str, timing: dict) -> None:
         """Replace the per-stage timing of a sequence (e.g. to add the database write)."""
@@ -398,26 +370,16 @@ class LoopDatabase:
 
     # ------------------------------------------------------------------ export
     def export_csv(self, path: str | Path) -> Path:
-        """All pairs as CSV, one row per pair, columns as in the ``pairs`` table."""
-        from autoloop.utils.io import atomic_write_text
+        """All pairs as CSV (see :func:`autoloop.loops.export.export_csv`)."""
+        from autoloop.loops.export import export_csv
 
-        buf = io.StringIO()
-        writer = csv.writer(buf)
-        writer.writerow(_PAIR_COLUMNS)
-        for pair in self.pairs():
-            writer.writerow(["" if v is None else v for v in pair.row()])
-        return atomic_write_text(path, buf.getvalue())
+        return export_csv(self, path)
 
     def export_json(self, path: str | Path) -> Path:
-        """Meta, sequences and pairs as one JSON document."""
-        from autoloop.utils.io import atomic_write_text
+        """Meta, sequences and pairs as one JSON document (see :func:`autoloop.loops.export.export_json`)."""
+        from autoloop.loops.export import export_json
 
-        doc = {
-            "meta": {**self.meta, "config": self.config},
-            "sequences": [asdict(s) for s in self.sequences()],
-            "pairs": [p.to_dict() for p in self.pairs()],
-        }
-        return atomic_write_text(path, json.dumps(doc, indent=1))
+        return export_json(self, path)
 
 
 def _dict_diff(old, new, prefix: str = "") -> list[str]:

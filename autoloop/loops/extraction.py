@@ -9,6 +9,7 @@ is single-threaded, so a frame's features do not depend on how it was extracted.
 
 from __future__ import annotations
 
+import os
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
@@ -38,11 +39,28 @@ def extract_frame(seq, extractor: SiftExtractor, frame: int, keep_image: bool, l
     return (image if keep_image else None), feats, lowres, t1 - t0, t2 - t1
 
 
-def _init_worker(name: str, path: str, features: FeatureConfig) -> None:
+def _exit_with_parent(parent: int, period: float = 0.5) -> None:
+    """Daemon thread of a pool worker: exit when the parent process is gone.
+
+    A pool worker blocks on its task queue; if the build is SIGKILLed (no clean shutdown) it
+    would wait there forever, an orphan holding the terminal's pipes open.
+    """
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _init_worker(name: str, path: str, features: FeatureConfig, parent: int) -> None:
     import cv2
 
     from autoloop.loops.sources import LoopSequence
 
+    _exit_with_parent(parent)
     cv2.setNumThreads(1)
     _WORKER["seq"] = LoopSequence(name, Path(path))
     _WORKER["extractor"] = SiftExtractor(features)
@@ -75,7 +93,8 @@ class FrameExtractor:
             import multiprocessing as mp
 
             self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                             initializer=_init_worker, initargs=(seq.name, str(seq.path), features))
+                                             initializer=_init_worker,
+                                             initargs=(seq.name, str(seq.path), features, os.getpid()))
             self._remote = True
         else:
             self._pool, self._remote = self._local, False

@@ -132,7 +132,7 @@ def _process(seq, cfg, descriptor, skip_bad, threads, progress, calibration, pre
                 except BadFrameError as err:
                     if not skip_bad:
                         raise
-                    bad.append((err.frame, str(err.path), str(err)))
+                    bad.append((err.frame, _under_root(seq, err.path), str(err)))
                     continue
                 finally:
                     fill()
@@ -203,14 +203,26 @@ def _process(seq, cfg, descriptor, skip_bad, threads, progress, calibration, pre
     stats.update(buffered_frames_peak=peak_frames, buffered_features_mb_peak=round(peak_bytes / 2**20, 2))
     elapsed = time.perf_counter() - started
     record = SequenceRecord(
-        name=seq.name, path=str(seq.path), status="done", num_frames=n, num_pairs=len(pairs),
+        name=seq.name, path=seq.name, status="done", num_frames=n, num_pairs=len(pairs),
         num_candidates=num_candidates, num_verified_attempts=num_attempts, num_bad_frames=len(bad),
         num_gt_filtered=filtered, has_poses=seq.has_poses, has_depth=seq.has_depth,
-        has_intrinsics=seq.intrinsics is not None, time_s=elapsed,
+        has_intrinsics=seq.has_intrinsics_file, intrinsics=list(seq.intrinsics), image_size=list(seq.image_size),
+        time_s=elapsed,
         timing={k: round(v, 4) for k, v in timing.items()}, stats=stats, error=None,
         finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
     )
     return SequenceResult(record, pairs, bad)
+
+
+def _under_root(seq: LoopSequence, path) -> str:
+    """``path`` (inside the sequence folder) relative to the dataset root, as the database stores it."""
+    from pathlib import Path, PurePosixPath
+
+    try:
+        inside = Path(path).relative_to(seq.path).as_posix()
+    except ValueError:
+        return str(path)
+    return str(PurePosixPath(seq.name) / inside) if seq.name != "." else inside
 
 
 def _with_ground_truth(seq: LoopSequence, cfg: LoopConfig, accepted) -> tuple[list[LoopPair], int]:

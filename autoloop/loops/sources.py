@@ -5,7 +5,9 @@ sequences without poses (they just get no ground-truth fields), and must name a 
 and go on past it with ``--skip-bad``. So this module indexes folders itself but uses the
 TartanAir reader's own pieces for everything that carries a convention: the pose file is
 read by ``read_tartanair_ned`` and converted by ``ned_to_camera_frame`` (the project's one
-NED conversion), and the intrinsics are ``scaled_intrinsics`` of the image size.
+NED conversion), and the intrinsics come from ``sequence_intrinsics`` (the folder's
+``intrinsics.txt`` when present, else the TartanAir defaults scaled to the image size), the
+same function the reader and the trainer use.
 """
 
 from __future__ import annotations
@@ -73,12 +75,14 @@ class LoopSequence:
         image_paths: sorted ``image_left/*.png``.
         depth_paths: sorted ``depth_left/*.npy`` or None.
         camera_to_world: ``(N, 7)`` float64 ``[t, q_xyzw]`` in camera axes, or None.
-        intrinsics: ``(fx, fy, cx, cy)`` (TartanAir defaults scaled to the image size).
+        intrinsics: ``(fx, fy, cx, cy)``: ``intrinsics.txt`` of the folder, else the TartanAir
+            defaults scaled to the image size.
+        has_intrinsics_file: whether the folder has its own ``intrinsics.txt``.
         image_size: ``(width, height)`` of the first readable image.
     """
 
     def __init__(self, name: str, path: str | Path):
-        from autoloop.data.tartanair import DatasetError, scaled_intrinsics
+        from autoloop.data.tartanair import INTRINSICS_FILE, DatasetError, sequence_intrinsics
         from autoloop.data.trajectory_io import ned_to_camera_frame, read_tartanair_ned
 
         self.name, self.path = name, Path(path)
@@ -99,7 +103,8 @@ class LoopSequence:
                                    f"{IMAGE_DIR}/; expected one pose line per image")
             self.camera_to_world = ned_to_camera_frame(poses_ned)
         self.image_size = self._first_size()
-        self.intrinsics = tuple(float(v) for v in scaled_intrinsics(*self.image_size))
+        self.has_intrinsics_file = (self.path / INTRINSICS_FILE).is_file()
+        self.intrinsics = tuple(float(v) for v in sequence_intrinsics(self.path, self.image_size[::-1]))
 
     def _first_size(self) -> tuple[int, int]:
         import cv2

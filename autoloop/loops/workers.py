@@ -35,6 +35,7 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
     from autoloop.loops.descriptors import create_descriptor
     from autoloop.loops.pipeline import process_sequence
     from autoloop.loops.sources import BadFrameError, LoopSequence
+    from autoloop.utils.faults import fault_point
 
     name = job["name"]
     cfg = from_dict(LoopConfig, job["config"])
@@ -43,6 +44,7 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
     def progress(done: int) -> None:
         if parent is not None and os.getppid() != parent:
             raise SystemExit(3)  # the build process is gone: stop without writing
+        fault_point("loops.progress", name, done)  # tests: die mid-sequence, deterministically
         emit(("progress", name, done))
 
     try:
@@ -65,8 +67,11 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
         emit(("done", name, {"pairs": len(result.pairs), "bad": len(result.bad_frames),
                              "time_s": result.record.time_s, "stats": result.record.stats}))
     except (BadFrameError, DatasetError, FileNotFoundError, ValueError, LoopDatabaseError) as err:
-        record_failure(job, str(err))
-        emit(("failed", name, str(err), "input"))
+        message = str(err)
+        if isinstance(err, BadFrameError):
+            message += f" (frame {err.frame} of sequence {name})"
+        record_failure(job, message)
+        emit(("failed", name, message, "input"))
     except (KeyboardInterrupt, SystemExit):
         raise
     except Exception as err:  # noqa: BLE001 - a bug: record it, then stop the build
@@ -77,7 +82,7 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
 def record_failure(job: dict, message: str) -> None:
     try:
         with LoopDatabase.open(job["db"]) as db:
-            db.write_sequence(SequenceRecord(name=job["name"], path=str(job["path"]), status="failed",
+            db.write_sequence(SequenceRecord(name=job["name"], path=job["name"], status="failed",
                                              error=message, finished_at=time.strftime("%Y-%m-%dT%H:%M:%S")), [])
     except Exception:  # noqa: BLE001 - the error itself is reported by the caller
         pass

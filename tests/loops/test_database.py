@@ -1,18 +1,19 @@
-"""LoopDatabase: round trip, atomic per-sequence transactions (also under SIGKILL), refusal, export."""
+"""LoopDatabase: round trip, atomic per-sequence transactions (also under an injected SIGKILL), refusal, export."""
 
 import csv
 import json
+import os
 import signal
 import sqlite3
 import subprocess
 import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
 
 from autoloop.loops.database import SCHEMA_VERSION, LoopDatabase, LoopDatabaseError, LoopPair, SequenceRecord
+from autoloop.utils.faults import FAULT_ENV
 
 META = {"config": json.dumps({"retrieval": {"top_k": 3}}), "config_fingerprint": "abc", "algorithm_version": "1",
         "autoloop_version": "0", "descriptor": "vlad-sift", "gt_loop_definition": "x"}
@@ -72,37 +73,38 @@ def test_failed_write_leaves_previous_state(tmp_path):
         assert len(db.pairs_of("s")) == 2 and db.sequences()[0].num_pairs == 2
 
 
-def test_sigkill_during_writes_leaves_whole_sequences(tmp_path):
-    """A writer killed with SIGKILL at a random moment: every sequence is all-or-nothing."""
+@pytest.mark.parametrize("fatal_write", [1, 4])
+def test_sigkill_inside_a_write_leaves_whole_sequences(tmp_path, fatal_write):
+    """SIGKILL with a sequence's transaction open (pairs inserted, no COMMIT yet): that sequence is
+    absent, every earlier one complete. The kill point is injected (AUTOLOOP_FAULT), not timed."""
     path = tmp_path / "loops.db"
     LoopDatabase.create(path, META).close()
-    script = textwrap.dedent(f"""
-        import sys
+    writer = textwrap.dedent(f"""
         from autoloop.loops.database import LoopDatabase, LoopPair, SequenceRecord
         db = LoopDatabase.open({str(path)!r})
-        k = 0
-        while True:
+        for k in range(10):
             name = f"seq{{k:05d}}"
             pairs = [LoopPair(name, i, i + 60, 0.9, 40, 0.5, 70) for i in range(2000)]
             db.write_sequence(SequenceRecord(name, None, "done", num_pairs=len(pairs)), pairs)
-            k += 1
-            if k == 3:
-                print("ready", flush=True)
+            print("committed", name, flush=True)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "ready"
-    time.sleep(0.37)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    env = {**os.environ, FAULT_ENV: f"loops.write:*:{fatal_write}"}
+    proc = subprocess.run([sys.executable, "-c", writer], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    committed = [line.split()[1] for line in proc.stdout.splitlines()]
+    assert committed == [f"seq{k:05d}" for k in range(fatal_write - 1)]  # died inside write number fatal_write
     with LoopDatabase.open(path) as db:
         assert db._conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         records = db.sequences()
-        assert len(records) >= 3
+        assert [r.name for r in records] == committed
         for r in records:
             assert len(db.pairs_of(r.name)) == r.num_pairs == 2000
-        names = {r.name for r in records}
         stray = db._conn.execute("SELECT DISTINCT sequence FROM pairs").fetchall()
-        assert {s for (s,) in stray} == names
+        assert {s for (s,) in stray} == set(committed)  # nothing of the killed write survived
+    # without the fault the same writer finishes: the kill above came from the injection point
+    proc = subprocess.run([sys.executable, "-c", writer], capture_output=True, text=True, timeout=120,
+                          env={k: v for k, v in os.environ.items() if k != FAULT_ENV})
+    assert proc.returncode == 0 and proc.stdout.count("committed") == 10, proc.stderr
 
 
 def test_refuses_other_config_schema_and_non_databases(tmp_path):
