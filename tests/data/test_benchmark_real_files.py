@@ -370,3 +370,14 @@ def test_euroc_sensor_resolution_must_match_the_images(bench, tmp_path):
     cv2.imwrite(str(first), np.zeros((240, 376, 3), np.uint8))  # half-size images with the full-size calibration
     with pytest.raises(DatasetError, match=r"resolution \[752, 480\] .* images are 376x240"):
         EurocDataset(folder.parent, EurocConfig()).sequence("V1_01_easy").calibration
+
+
+def test_icl_nuim_dpvo_folder_names_are_found_under_the_release_names(bench, tmp_path):
+    folder = _icl_tree(bench, tmp_path)
+    dpvo_style = folder.parent / "office_room_traj0_loop"
+    folder.rename(dpvo_style)
+    ds = get_dataset("icl-nuim", dpvo_style.parent)
+    assert ds.sequence_names() == ["traj0_frei_png"]
+    seq = ds.sequence("traj0_frei_png")
+    assert seq.path == dpvo_style and ds.paper_name("traj0_frei_png") == "of-kt0"
+    assert len(seq.ground_truth_np()[0]) == 200  # traj0.gt.freiburg found inside

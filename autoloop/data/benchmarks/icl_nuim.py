@@ -40,7 +40,7 @@ from autoloop.data.benchmarks.base import BenchmarkDataset, BenchmarkSequence, E
 from autoloop.data.image_stream import list_images
 from autoloop.data.trajectory_io import DatasetError, read_tum
 
-__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name", "flip_y"]
+__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name", "sequence_key", "flip_y"]
 
 ICL_SEQUENCES = ([f"living_room_traj{k}_frei_png" for k in range(4)] + [f"traj{k}_frei_png" for k in range(4)])
 
@@ -66,12 +66,25 @@ class IclNuimConfig(EvalDatasetConfig):
             raise ValueError(f"frame_rate_hz must be > 0, got {self.frame_rate_hz}")
 
 
+_NAME = re.compile(r"(living_room_|office_room_)?traj(\d+)(_frei_png|_loop)?")
+
+
+def sequence_key(sequence: str) -> tuple[str, int] | None:
+    """``('lr' | 'of', k)`` of any ICL-NUIM folder name: the TUM-compatible release's
+    ``living_room_trajK_frei_png`` / ``trajK_frei_png`` or DPVO's ``living_room_trajK_loop`` /
+    ``office_room_trajK_loop``; None for other names."""
+    match = _NAME.fullmatch(sequence)
+    if match is None:
+        return None
+    return ("lr" if match.group(1) == "living_room_" else "of", int(match.group(2)))
+
+
 def ground_truth_name(sequence: str) -> str:
     """``living_room_traj2_frei_png`` -> ``livingRoom2.gt.freiburg``; ``traj1_frei_png`` -> ``traj1.gt.freiburg``."""
-    match = re.fullmatch(r"(living_room_)?traj(\d+)(_frei_png)?", sequence)
-    if match is None:
+    key = sequence_key(sequence)
+    if key is None:
         return f"{sequence}.gt.freiburg"
-    return f"livingRoom{match.group(2)}.gt.freiburg" if match.group(1) else f"traj{match.group(2)}.gt.freiburg"
+    return f"livingRoom{key[1]}.gt.freiburg" if key[0] == "lr" else f"traj{key[1]}.gt.freiburg"
 
 
 def flip_y(camera_to_world: np.ndarray) -> np.ndarray:
@@ -122,7 +135,7 @@ class IclNuimSequence(BenchmarkSequence):
         return np.asarray(indices) / self.config.frame_rate_hz, paths
 
     def ground_truth_file(self) -> Path:
-        name = ground_truth_name(self.name)
+        name = ground_truth_name(self.path.name if sequence_key(self.path.name) is not None else self.name)
         candidates = [self.path / name, self.root / "TrajectoryGT" / name]
         for candidate in candidates:
             if candidate.is_file():
@@ -153,15 +166,22 @@ class IclNuimDataset(BenchmarkDataset):
 
     def paper_name(self, name):
         """'living_room_traj0_frei_png' -> 'lr-kt0', 'traj2_frei_png' -> 'of-kt2'."""
-        match = re.fullmatch(r"(living_room_)?traj([0-3])_frei_png", name)
-        if match is None:
-            return None
-        return f"{'lr' if match.group(1) else 'of'}-kt{match.group(2)}"
+        key = sequence_key(name)
+        return f"{key[0]}-kt{key[1]}" if key is not None and key[1] <= 3 else None
 
     def _discover(self):
         found = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "rgb").is_dir()}
         if (self.root / "rgb").is_dir():
             found[self.root.name] = self.root
+        # a configured name also finds the same trajectory under the other naming convention
+        # (DPVO's living_room_trajK_loop / office_room_trajK_loop)
+        by_key: dict[tuple, list[str]] = {}
+        for name in found:
+            by_key.setdefault(sequence_key(name), []).append(name)
+        for wanted in self.config.sequences:
+            matches = by_key.get(sequence_key(wanted), []) if sequence_key(wanted) is not None else []
+            if wanted not in found and len(matches) == 1:
+                found[wanted] = found[matches[0]]
         return found
 
     def _make_sequence(self, name, path):
