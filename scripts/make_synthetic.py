@@ -4,8 +4,8 @@ or in a benchmark's own layout (--layout kitti|euroc|tum|icl-nuim), with depth i
 
     python scripts/make_synthetic.py --out DIR --frames 300
     python scripts/make_synthetic.py --out DIR --layout euroc --width 376 --height 240 --frames 200 \\
-        --trajectory ../shared/data/trajectories/euroc/V1_01_easy/open_vins/V1_01_easy_original.txt \\
-        --trajectory-format tum --trajectory-stride 10 --trajectory-up +z
+        --trajectory ../shared/data/trajectories/euroc/V2_02_medium/V2_02_medium.csv \\
+        --trajectory-format euroc --trajectory-stride 10
     python scripts/make_synthetic.py --out DIR --config configs/synthetic.yaml --num-sequences 8 --world mixed --path mixed
     python scripts/make_synthetic.py --out DIR --trajectory ../shared/data/trajectories/kitti/00/00.txt \\
         --trajectory-format kitti --trajectory-stride 5 --frames 400 --world street --trajectory-extent 80
