@@ -18,7 +18,7 @@ from autoloop.data.benchmarks.euroc import EurocConfig, EurocDataset
 from autoloop.data.benchmarks.icl_nuim import IclNuimConfig, IclNuimDataset
 from autoloop.data.benchmarks.kitti import KittiConfig, KittiDataset
 from autoloop.data.benchmarks.tartanair_eval import TartanAirEvalConfig, TartanAirEvalDataset
-from autoloop.data.benchmarks.tum import TumConfig, TumDataset
+from autoloop.data.benchmarks.tum import TumDataset
 from autoloop.data.trajectory_io import DatasetError
 
 

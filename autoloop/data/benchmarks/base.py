@@ -20,7 +20,6 @@ the calibration the benchmark's own files carry (KITTI ``calib.txt``, EuRoC ``se
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Iterator, Optional
@@ -348,7 +347,3 @@ class BenchmarkDataset:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.root)!r})"
 
-
-def replace_config(config: EvalDatasetConfig, **changes) -> EvalDatasetConfig:
-    """A copy of ``config`` with some fields changed (validated again)."""
-    return dataclasses.replace(config, **changes)
