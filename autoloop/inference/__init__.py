@@ -25,7 +25,8 @@ _LAZY = {
     "Trajectory": "autoloop.inference.trajectory",
     "OracleUpdate": "autoloop.inference.oracle",
     "run": "autoloop.inference.api",
-    "flow_magnitude": "autoloop.inference.flow",
+    "flow_magnitude": "autoloop.inference.projection",
+    "reproject": "autoloop.inference.projection",
 }
 
 __all__ = sorted(_LAZY)

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from autoloop.geometry import SE3
+from autoloop.geometry._rotation import quat_to_matrix
 
 __all__ = ["OracleUpdate"]
 
@@ -58,7 +59,10 @@ class OracleUpdate:
             raise ValueError(f"OracleUpdate: intrinsics must be (fx, fy, cx, cy), got {intrinsics!r}")
         self.depth = depth
         self.camera_to_world = SE3(poses)
-        self.world_to_camera = self.camera_to_world.inv()
+        # rotation matrices and translations: one batched product per edge, no quaternion algebra
+        self._c2w_r, self._c2w_t = quat_to_matrix(poses[:, 3:]), poses[:, :3]
+        self._w2c_r = self._c2w_r.transpose(1, 2)
+        self._w2c_t = -(self._w2c_r @ self._c2w_t[:, :, None])[..., 0]
         self.intrinsics = torch.as_tensor([float(v) for v in intrinsics], dtype=torch.float64)
         self.noise = float(noise)
         self.seed = int(seed)
@@ -70,10 +74,8 @@ class OracleUpdate:
 
     def _to(self, device: torch.device) -> None:
         if self._device != device:
-            self.depth = self.depth.to(device)
-            self.camera_to_world = self.camera_to_world.to(device)
-            self.world_to_camera = self.world_to_camera.to(device)
-            self.intrinsics = self.intrinsics.to(device)
+            for name in ("depth", "intrinsics", "_c2w_r", "_c2w_t", "_w2c_r", "_w2c_t"):
+                setattr(self, name, getattr(self, name).to(device))
             self._device = device
         if self._generator is None:
             self._generator = torch.Generator(device=device).manual_seed(self.seed)
@@ -98,8 +100,8 @@ class OracleUpdate:
         valid = inside & torch.isfinite(z) & (z > 0)
         z = torch.where(valid, z, torch.ones_like(z))
         point_i = torch.cat([ray * z[:, None], z[:, None]], dim=1)
-        point_world = self.camera_to_world[frame_i].act(point_i)
-        point_j = self.world_to_camera[frame_j].act(point_world)
+        point_world = (self._c2w_r[frame_i] @ point_i[:, :, None])[..., 0] + self._c2w_t[frame_i]
+        point_j = (self._w2c_r[frame_j] @ point_world[:, :, None])[..., 0] + self._w2c_t[frame_j]
         depth_j = point_j[:, 2]
         valid &= depth_j > 1e-6
         target = point_j[:, :2] / torch.where(valid, depth_j, torch.ones_like(depth_j))[:, None] * fq + cq

@@ -29,10 +29,11 @@ import numpy as np
 import torch
 
 from autoloop.geometry import SE3
-from autoloop.geometry.patch_transform import transform_patches
 from autoloop.inference.config import VOConfig, resolve_precision
 from autoloop.inference.features import FeatureMemory
 from autoloop.inference.graph import PatchGraph, backward_edges, forward_edges, shift_after_removal
+from autoloop.inference.motion import predict_pose
+from autoloop.inference.projection import flow_magnitude, reproject
 from autoloop.inference.trajectory import Trajectory
 from autoloop.model.encoder import normalize_images
 from autoloop.model.patchifier import Patchifier
@@ -135,7 +136,9 @@ class VisualOdometry:
         self.image_hw = (H, W)
         cfg = self.cfg
         hidden = torch.float32 if self.dtype == torch.float32 else self.dtype
-        self.graph = PatchGraph(cfg.buffer_size, cfg.patches_per_frame, self.P, self.dim, self.device, hidden)
+        # an update without network features keeps no hidden state: (1, E, 0) costs nothing to move
+        hidden_dim = self.dim if self.needs_features else 0
+        self.graph = PatchGraph(cfg.buffer_size, cfg.patches_per_frame, self.P, hidden_dim, self.device, hidden)
         if self.needs_features:
             self.features = FeatureMemory(cfg.feature_memory, cfg.patches_per_frame, (H // 4, W // 4), self.dim,
                                           128, self.P, self.device, self.dtype)
@@ -165,9 +168,11 @@ class VisualOdometry:
         if g.n + 1 >= g.capacity:
             raise RuntimeError(f"VisualOdometry: the keyframe buffer is full ({g.capacity}); raise buffer_size")
 
-        images = normalize_images(image.to(self.device))[None, None]  # (1, 1, 3, H, W)
-        fmap = imap = None
         h, w = self.image_hw[0] // 4, self.image_hw[1] // 4
+        images = image.to(self.device)[None, None]  # (1, 1, 3, H, W); only GRADIENT_BIAS reads it raw
+        if self.needs_features or cfg.centroid_sel_strat != "RANDOM":
+            images = normalize_images(images)
+        fmap = imap = None
         if self.needs_features:
             with self._autocast():
                 fmap, imap = self.net.patchify.encode(images)
@@ -235,25 +240,17 @@ class VisualOdometry:
         return torch.stack([x, y, torch.ones_like(x)], dim=1)
 
     def _predict_pose(self) -> torch.Tensor:
-        """Pose (7,) of the new keyframe slot n from the motion model."""
+        """Pose (7,) of the new keyframe slot n from the motion model (a hook, so tests can break it)."""
         g, cfg = self.graph, self.cfg
-        p1 = SE3(g.poses_[g.n - 1])
-        if cfg.motion_model != "DAMPED_LINEAR":
-            return p1.data.clone()
-        p2 = SE3(g.poses_[g.n - 2])
-        a, b, c = ([1.0] * 3 + self.timestamps)[-3:]
-        ratio = (c - b) / (b - a)
-        xi = cfg.motion_damping * ratio * (p1 * p2.inv()).log()
-        return (SE3.exp(xi) * p1).data
+        return predict_pose(g.poses_[g.n - 1], g.poses_[g.n - 2], self.timestamps, cfg.motion_model,
+                            cfg.motion_damping)
 
     # ------------------------------------------------------------------ rounds
     def _reproject(self, ii, jj, kk) -> torch.Tensor:
         """(1, E, 2, P, P) reprojected patches for edges over the slots 0..n (n included)."""
         g = self.graph
         s = g.n + 1
-        coords, _ = transform_patches(SE3(g.poses_[None, :s]), g.patches_[None, :s].flatten(1, 2),
-                                      g.intrinsics_[None, :s], ii, jj, kk)
-        return coords.permute(0, 1, 4, 2, 3)
+        return reproject(g.poses_[:s], g.patches_[:s].flatten(0, 1), g.intrinsics_[:s], ii, jj, kk)
 
     def _run_update(self, net, ii, jj, kk, coords):
         g = self.graph
@@ -274,7 +271,7 @@ class VisualOdometry:
         kk = torch.arange(g.m - M, g.m, device=self.device)
         jj = torch.full_like(kk, g.n)
         ii = torch.div(kk, M, rounding_mode="floor")
-        net = torch.zeros(1, M, self.dim, device=self.device, dtype=g.net.dtype)
+        net = g.net.new_zeros(1, M, g.D)
         coords = self._reproject(ii, jj, kk)
         _, delta, _ = self._run_update(net, ii, jj, kk, coords)
         return float(torch.quantile(delta.float().norm(dim=-1), 0.5))
@@ -298,8 +295,6 @@ class VisualOdometry:
     # ------------------------------------------------------------------ keyframes
     def _flow_magnitude(self, i: int, j: int) -> float:
         """Mean keyframe flow of the edges i -> j (NaN when there are none, as upstream)."""
-        from autoloop.inference.flow import flow_magnitude
-
         g = self.graph
         sel = (g.ii == i) & (g.jj == j)
         s = g.n + 1
