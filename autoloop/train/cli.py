@@ -71,9 +71,9 @@ def cli(argv=None) -> int:
     from autoloop.config import ConfigError
     from autoloop.model.checkpoint import CheckpointError
     from autoloop.train.checkpoints import ResumeError
-    from autoloop.train.run import _sampling_api, main
+    from autoloop.sampling import DataError
+    from autoloop.train.run import main
 
-    _, DataError = _sampling_api()
     if int(os.environ.get("RANK", "0")) == 0:
         from autoloop.ops._backend import format_backend_info
 

@@ -17,6 +17,7 @@ and ``curriculum_file: null``, so it is self-contained.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Literal, Mapping, Optional
@@ -193,6 +194,20 @@ def _merge(base: dict, extra: Mapping) -> dict:
     return merged
 
 
+_FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
+def _numbers(value: Any) -> Any:
+    """``"1e-4"`` -> 1e-4: YAML 1.1 (PyYAML) reads exponent notation without a dot as a string."""
+    if isinstance(value, Mapping):
+        return {k: _numbers(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_numbers(v) for v in value]
+    if isinstance(value, str) and _FLOAT.match(value):
+        return float(value)
+    return value
+
+
 def _read_yaml(path: Path) -> dict:
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
@@ -204,7 +219,7 @@ def _read_yaml(path: Path) -> dict:
         return {}
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return dict(data)
+    return _numbers(dict(data))
 
 
 def _find_curriculum_file(name: Any, config_path: Optional[Path], source: str) -> Path:
@@ -230,7 +245,7 @@ def load_train_config(path: str | Path | None = None, overrides: Iterable[str] =
     source = str(config_path) if config_path is not None else "<defaults>"
     overrides = list(overrides)
     if overrides:
-        data = _merge(data, parse_overrides(overrides))
+        data = _merge(data, _numbers(parse_overrides(overrides)))
         source += " + overrides"
     curriculum_file = data.get("curriculum_file", TrainConfig.curriculum_file)
     section = data.get("curriculum", {}) or {}

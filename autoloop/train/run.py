@@ -31,18 +31,10 @@ from autoloop.utils.io import atomic_write_text
 __all__ = ["main", "build_training_set", "ResumeError"]
 
 
-def _sampling_api():
-    """``(TrainingSet, DataError)`` of autoloop.sampling (or the trainer's interim stand-in)."""
-    try:
-        from autoloop.sampling import DataError, TrainingSet
-    except ImportError:  # pragma: no cover - until autoloop.sampling exports them
-        from autoloop.train._interim_sampling import DataError, TrainingSet
-    return TrainingSet, DataError
-
-
 def build_training_set(cfg: TrainConfig, world: World):
     """The clip source of ``cfg`` (raises the sampler's ``DataError`` on bad data)."""
-    TrainingSet, DataError = _sampling_api()
+    from autoloop.sampling import DataError, TrainingSet
+
     if cfg.loops_db is None:
         raise DataError("no loop database given (--loops FILE or loops_db in the config)")
     if not cfg.data_roots:
@@ -69,7 +61,7 @@ def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str,
         if not cfg.force_resume:
             raise ResumeError(text + "\nrerun with the checkpoint's settings, or pass --force to resume anyway")
         log(text + "\n(--force: resuming anyway)")
-    trainer.load_training_state(payload["state_dict"], training)
+    trainer.load_training_state(payload["state_dict"], training, reschedule=bool(problems))
     return path
 
 
@@ -96,6 +88,9 @@ def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None) -> di
 def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dict:
     run_dir = Path(cfg.out)
     say = (lambda text: print(text, flush=True)) if world.is_main else (lambda text: None)
+    if not resume and list_checkpoints(run_dir):  # before the (slow) data checks
+        raise ResumeError(f"{run_dir} already holds a run (checkpoints/); pass --resume to continue it "
+                          "or choose another --out")
     if training_set is None:
         training_set = build_training_set(cfg, world)
     fingerprint = training_set.fingerprint()
@@ -104,9 +99,6 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dic
     if resume:
         path = _resume(trainer, resolved, run_dir, fingerprint, say)
         say(f"resumed from {path} at step {trainer.step}" if path else f"--resume: no checkpoint in {run_dir}, starting at step 0")
-    elif list_checkpoints(run_dir):
-        raise ResumeError(f"{run_dir} already holds a run (checkpoints/); pass --resume to continue it "
-                          "or choose another --out")
 
     if world.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -65,11 +65,8 @@ def build_model(cfg: TrainConfig, device: torch.device) -> AutoLoopNet:
 
 
 def _loop_targets(clip: Any, device: torch.device) -> LoopTargets:
-    """The clip's loop pairs as loss targets in clip units."""
-    if hasattr(clip, "loop_targets"):
-        targets = clip.loop_targets()
-    else:  # autoloop.sampling.clips.Clip: G_ab already in clip units
-        targets = LoopTargets(clip.loop_pairs, clip.loop_relative_gt, 1.0)
+    """The clip's loop pairs as loss targets (``Clip.loop_targets``: metric G_ab and its clip scale)."""
+    targets = clip.loop_targets()
     return LoopTargets(targets.pairs.to(device), targets.gt_rel.to(device), targets.clip_scale)
 
 
@@ -100,19 +97,24 @@ class Trainer:
             self.model = self.module
         opt = cfg.optimizer
         self.optimizer = torch.optim.AdamW(self.module.parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
-        if opt.schedule == "onecycle":
-            self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-                self.optimizer, max_lr=opt.lr, total_steps=cfg.steps, pct_start=opt.pct_start,
-                anneal_strategy=opt.anneal_strategy, cycle_momentum=False, div_factor=opt.div_factor,
-                final_div_factor=opt.final_div_factor)
-        else:
-            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
+        self.scheduler = self._make_scheduler()
         self.controller = build_controller(cfg.curriculum, total_steps=cfg.steps, seed=cfg.seed)
         self.w_loop = float(self.controller.weight)
         self.structure_only_steps = cfg.model.structure_only_steps if cfg.weights is None else 0
         self.step = 0
         self.skipped_total = 0
         self.last_generators: dict[str, torch.Tensor] = {}
+
+    def _make_scheduler(self):
+        opt, steps = self.cfg.optimizer, self.cfg.steps
+        if opt.schedule == "onecycle":  # DPVO's: OneCycleLR, linear annealing, no momentum cycling
+            return torch.optim.lr_scheduler.OneCycleLR(
+                self.optimizer, max_lr=opt.lr, total_steps=steps, pct_start=opt.pct_start,
+                anneal_strategy=opt.anneal_strategy, cycle_momentum=False, div_factor=opt.div_factor,
+                final_div_factor=opt.final_div_factor)
+        for group in self.optimizer.param_groups:
+            group["lr"] = opt.lr
+        return torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
 
     # ------------------------------------------------------------------ clips
     @property
@@ -252,13 +254,31 @@ class Trainer:
             "data_fingerprint": data_fingerprint,
         }
 
-    def load_training_state(self, state_dict: Mapping[str, torch.Tensor], training: Mapping[str, Any]) -> None:
-        """Restore weights and :meth:`training_state` (the inverse of a checkpoint)."""
+    def load_training_state(self, state_dict: Mapping[str, torch.Tensor], training: Mapping[str, Any],
+                            reschedule: bool = False) -> None:
+        """Restore weights and :meth:`training_state` (the inverse of a checkpoint).
+
+        Args:
+            reschedule: the config changed (a forced resume): keep the optimiser's moments but
+                take learning rate, weight decay and schedule from the current config, the
+                schedule advanced to the resumed step.
+        """
+        import warnings
+
         from autoloop.model.checkpoint import load_state_dict_checked
 
         load_state_dict_checked(self.module, state_dict, strict=True, source="checkpoint")
         self.optimizer.load_state_dict(training["optimizer"])
-        self.scheduler.load_state_dict(training["scheduler"])
+        if reschedule:
+            for group in self.optimizer.param_groups:
+                group["weight_decay"] = self.cfg.optimizer.weight_decay
+            self.scheduler = self._make_scheduler()
+            with warnings.catch_warnings():  # stepping the schedule alone, on purpose
+                warnings.simplefilter("ignore", UserWarning)
+                for _ in range(min(int(training["step"]), self.cfg.steps)):
+                    self.scheduler.step()
+        else:
+            self.scheduler.load_state_dict(training["scheduler"])
         self.controller.load_state_dict(training["controller"])
         self.w_loop = float(training["w_loop"])
         self.skipped_total = int(training["skipped_total"])

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-
 import pytest
 import torch
 from torch import nn
 
-from tests.train._helpers import REPO, run_env, run_finetune
+from tests.train._helpers import run_finetune
 
 REQUIRED = ("step", "loss", "flow", "pose", "loop", "w_loop", "lr")
 
@@ -100,20 +97,28 @@ def test_saved_model_loads_strictly_in_dpvo_layout(smoke_run, fixtures_dir):
 
 
 def test_plot_training_writes_png(smoke_run, tmp_path):
+    from autoloop.train.plot import main as plot_main  # scripts/plot_training.py is this main
+
     out, _ = smoke_run
     png = tmp_path / "curves.png"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "plot_training.py"), str(out), "--out", str(png)],
-                            cwd=REPO, env=run_env(), capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
+    assert plot_main([str(out), "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert plot_main([str(tmp_path / "nothing")]) == 2  # no metrics.jsonl: a clear error, no traceback
 
 
-def test_start_from_weights_skips_the_warm_up(smoke_run, train_data, tmp_path):
+def test_start_from_weights_loads_them_and_skips_the_warm_up(smoke_run, tiny_cfg):
+    import dataclasses
+
+    from autoloop.train.distributed import World
+    from autoloop.train.trainer import Trainer
+
     out, _ = smoke_run
-    run = tmp_path / "from_weights"
-    run_finetune(train_data, run, "--weights", str(out / "model.pth"), steps=1)
-    record = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
-    assert record["structure_only"] == 0 and record["pose"] > 0
+    state = torch.load(out / "model.pth", map_location="cpu", weights_only=True)
+    trainer = Trainer(dataclasses.replace(tiny_cfg, weights=out / "model.pth"), World())
+    assert trainer.structure_only_steps == 0
+    for key, value in trainer.module.state_dict().items():
+        assert torch.equal(value, state[key]), key
+    assert Trainer(tiny_cfg, World()).structure_only_steps == tiny_cfg.model.structure_only_steps == 1
 
 
 def test_existing_run_is_not_overwritten(smoke_run, train_data):
