@@ -8,7 +8,7 @@ from autoloop.loops.config import DescriptorConfig
 from autoloop.loops.descriptors import create_descriptor
 from autoloop.loops.efficientnet import EfficientNetB0
 from autoloop.loops.features import FrameFeatures
-from autoloop.loops.netvlad import NetVLADLayer
+from autoloop.loops.netvlad import NetVLADLayer, load_backbone_weights
 
 # facts from torchvision's efficientnet_b0 definition (EfficientNet_B0_Weights meta and module tree)
 TORCHVISION_B0_NUM_PARAMS = 5_288_548
@@ -118,3 +118,40 @@ def test_netvlad_backend_fit_describe(weights_file):
     again = create_descriptor(cfg)
     again.load_state(desc.state())
     np.testing.assert_allclose(again.describe(images[0], empty), out[0], atol=1e-5)
+
+
+def _recipe():
+    """The fixture's recipe module (tests/fixtures/loops/make_efficientnet_b0_reference.py)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "fixtures" / "loops" / "make_efficientnet_b0_reference.py"
+    spec = importlib.util.spec_from_file_location("make_efficientnet_b0_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_forward_matches_torchvision_efficientnet_b0(fixtures_dir, tmp_path):
+    """Numbers, not only names: torchvision's own efficientnet_b0 (run once, stored with its recipe in
+    tests/fixtures/loops/) and this one, on the same seeded weights and input, agree stage by stage."""
+    ref = torch.load(fixtures_dir / "loops" / "efficientnet_b0_reference.pt", map_location="cpu", weights_only=True)
+    recipe = _recipe()
+    weights = {k: torch.from_numpy(v) for k, v in recipe.recipe_state_dict(zip(ref["keys"], ref["shapes"])).items()}
+    weights.update(ref["bn_stats"])  # calibrated BatchNorm statistics (see the recipe)
+    path = tmp_path / "tv.pth"
+    torch.save(weights, path)  # a torchvision-format file
+    model = EfficientNetB0().eval()
+    load_backbone_weights(model, path)
+    x = torch.from_numpy(recipe.recipe_input())
+    torch.testing.assert_close(x, ref["input"], rtol=0, atol=0)
+    with torch.no_grad():
+        for stage in recipe.STAGES:
+            got = model.forward_features(x, stage)
+            want = ref[f"features_{stage}"]
+            assert got.shape == want.shape
+            assert (want[0] - want[1]).abs().max() > 0.1 * want.abs().max()  # the output depends on the input
+            scale = want.abs().max().item()
+            torch.testing.assert_close(got, want, rtol=0, atol=2e-5 * max(scale, 1.0), msg=f"stage {stage}")
+        logits = model(x)
+    torch.testing.assert_close(logits, ref["logits"], rtol=0, atol=2e-5 * max(ref["logits"].abs().max().item(), 1.0))
