@@ -2,6 +2,13 @@
 # Every value changes the pairs a build produces, so the resolved config is stored in the
 # database and a database built with another one is refused unless --force.
 # Paper values: buffer 2000, similarity 0.75, 32 clusters, 30 inliers.
+# Two choices here differ from the paper's plain description, on purpose:
+#  * the 0.75 threshold is applied to a CALIBRATED similarity (0 = unrelated frames, 1 = a view
+#    calibration_gap frames away, measured on the data), not to the raw cosine, whose scale depends
+#    on the descriptor backend (retrieval.calibrate_similarity);
+#  * a verified pair ALSO needs an overlap estimate >= 0.75 (verification.min_overlap_estimate).
+# The paper's plain cosine threshold without the overlap filter: configs/loops_paper.yaml, or
+#   --set retrieval.calibrate_similarity=false --set verification.min_overlap_estimate=0
 
 features:                       # SIFT (OpenCV), extracted once per frame, reused everywhere
   max_keypoints: 1000           # strongest keypoints kept per frame; 136 B each in the ring buffer
@@ -25,14 +32,16 @@ descriptor:                     # global descriptor for retrieval
   netvlad_stages: 8             # netvlad: EfficientNet feature stages run (8 = 320-channel stride-32 map)
   netvlad_alpha: 30.0           # netvlad: soft-assignment sharpness when centres come from k-means
 
-retrieval:                      # cosine-similarity search against a ring buffer
+retrieval:                      # similarity search against a ring buffer
   buffer_size: 2000             # most recent frames searched (paper: 2000)
-  min_similarity: 0.75          # candidate threshold (paper: 0.75)
+  min_similarity: 0.75          # candidate threshold (paper: 0.75): on the calibrated similarity when
+                                #   calibrate_similarity is true, on the raw cosine when false
   min_frame_gap: 50             # j - i below this are temporal neighbours, not loops (also the GT loop gap)
   top_k: 3                      # candidates per query (peaks along i, nms_radius apart)
   nms_radius: 8                 # non-maximum suppression radius in (i, j), frames
   block_size: 64                # queries gathered before suppression + verification
-  calibrate_similarity: true    # threshold the calibrated similarity (0 unrelated, 1 = view calibration_gap away)
+  calibrate_similarity: true    # threshold the calibrated similarity (0 unrelated, 1 = view calibration_gap away);
+                                #   false = the paper's plain cosine threshold
   calibration_gap: 6            # frame gap of the calibration's same-place reference pairs
 
 verification:                   # SIFT matching + RANSAC
@@ -40,7 +49,8 @@ verification:                   # SIFT matching + RANSAC
   min_inliers: 30               # RANSAC inliers to accept a pair (paper: 30)
   ransac_threshold: 1.0         # RANSAC threshold, pixels
   ransac_confidence: 0.999      # RANSAC confidence
-  min_overlap_estimate: 0.75    # share of i carried inside j by the inliers' homography (GT-free overlap)
+  min_overlap_estimate: 0.75    # a pair also needs this share of i carried inside j by the inliers'
+                                #   homography (GT-free overlap estimate); 0 = no overlap filter (the paper)
   max_attempts_per_block: 32    # verifications per block of queries at most
 
 ground_truth:                   # ground-truth fields and evaluation (sequences with poses / depth)

@@ -97,12 +97,20 @@ class DescriptorConfig:
 
 @dataclass(frozen=True)
 class RetrievalConfig:
-    """Candidate retrieval by cosine similarity against a ring buffer of recent frames."""
+    """Candidate retrieval by similarity against a ring buffer of recent frames.
+
+    The similarity is the cosine of the global descriptors, calibrated by default
+    (``calibrate_similarity``): ``min_similarity`` = 0.75 then means "three quarters of the way
+    from unrelated frames to a view ``calibration_gap`` frames away". The paper thresholds the
+    plain cosine at 0.75: ``calibrate_similarity = False`` (and, for no overlap filter,
+    ``verification.min_overlap_estimate = 0``; both in ``configs/loops_paper.yaml``).
+    """
 
     #: frames of the same sequence held in the ring buffer (paper: 2000). Memory per worker is
     #: about ``buffer_size * max_keypoints * 136 B`` plus ``buffer_size * D * 4 B``.
     buffer_size: int = 2000
-    #: minimum cosine similarity of a candidate pair (paper: 0.75).
+    #: minimum similarity of a candidate pair (paper: 0.75): the calibrated similarity when
+    #: ``calibrate_similarity`` is true (the default), the raw cosine when false.
     min_similarity: float = 0.75
     #: minimum frame gap j - i of a loop. Temporal neighbours closer than this see the same
     #: place simply because the camera has not moved far; they are what visual odometry
@@ -139,7 +147,11 @@ class RetrievalConfig:
 
 @dataclass(frozen=True)
 class VerificationConfig:
-    """Geometric verification of a candidate pair with SIFT matches and RANSAC."""
+    """Geometric verification of a candidate pair with SIFT matches and RANSAC.
+
+    A pair is verified with ``min_inliers`` RANSAC inliers AND an overlap estimate of at least
+    ``min_overlap_estimate`` (0.75; the paper has no such filter: set 0 to drop it).
+    """
 
     #: Lowe ratio test: best / second-best descriptor distance must be below this.
     ratio: float = 0.8

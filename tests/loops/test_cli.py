@@ -121,3 +121,30 @@ def test_ring_buffer_bounds_retrieval_and_memory(tiny_scenes, tiny_overrides, tm
         rec = db.sequences()[0]
         assert all(20 <= p.j - p.i <= 30 for p in db.pairs())  # laps are 50 frames: nothing reachable
         assert rec.num_frames == 100 and rec.stats["buffered_frames_peak"] <= 30 + 16
+
+
+def test_report_on_a_new_out_builds_first(tiny_scenes, tiny_overrides, tmp_path):
+    db = tmp_path / "new.db"
+    sets = [a for o in tiny_overrides for a in ("--set", o)]
+    r = _cli("--root", str(tiny_scenes), "--out", str(db), "--report", "--no-progress", "--sequences", "s0*", *sets)
+    assert r.returncode == 0, r.stderr
+    assert db.is_file() and "1 scenes processed" in r.stdout and "time per stage" in r.stdout
+    assert r.stdout.count("time per stage") == 1  # built, then reported once
+    assert r.stderr.startswith("autoloop backend:")  # the backend line comes first
+
+
+@pytest.mark.parametrize("frame", [0, 37])  # 0: read by the codebook step; 37: only by the sequence pass
+def test_truncated_png_is_one_line_naming_the_frame(tiny_scenes, tiny_overrides, tmp_path, frame):
+    root = tmp_path / "data"
+    shutil.copytree(tiny_scenes / "s0" / "room_loop_000", root / "seq")
+    victim = sorted((root / "seq" / "image_left").glob("*.png"))[frame]
+    victim.write_bytes(victim.read_bytes()[:300])
+    sets = [a for o in tiny_overrides for a in ("--set", o)]
+    r = _cli("--root", str(root), "--out", str(tmp_path / "t.db"), "--no-progress", *sets)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and r.stderr.rstrip().endswith(errors[0])  # one line, and the last one
+    assert str(victim) in errors[0] and f"frame {frame} of sequence seq" in errors[0] and "--skip-bad" in errors[0]
+    ok = _cli("--root", str(root), "--out", str(tmp_path / "t.db"), "--no-progress", "--skip-bad", *sets)
+    assert ok.returncode == 0, ok.stderr
