@@ -6,13 +6,19 @@ Conventions (DPVO ``projective_ops``; see ``dpvo_facts.md`` section c1):
   into the target frame ``jj[e]`` through ``Gij = G[jj] * G[ii]^-1`` (camera i -> camera j);
 * patch pixel ``(x, y, d)`` back-projects with the SOURCE frame's intrinsics to the homogeneous
   point ``X0 = [(x - cx)/fx, (y - cy)/fy, 1, d]``; ``X1 = Gij X0 = [R p0 + d t, d]``; it is
-  projected with the TARGET frame's intrinsics, Z clamped to >= 0.1;
-* ``valid`` is ``Z > 0.2`` on the homogeneous Z (= depth in j times inverse depth in i).
+  projected with the TARGET frame's intrinsics, Z clamped to >= 0.1 (upstream's PyTorch path;
+  its CUDA path does not clamp, it masks instead);
+* ``valid`` is ``Z > 0.2`` on the homogeneous Z (= depth in j times inverse depth in i), per
+  patch pixel, as upstream's PyTorch ``transform(..., valid=True)``.
 
 Jacobians are those of the projected patch CENTRE pixel ``(P//2, P//2)``, evaluated with
-``X1 = [X, Y, Z, W]`` and ``q = 1/Z``. Where Z <= 0.2 DPVO sets q := 0 (kept here); this does
-NOT zero the rows: an invalid edge keeps ``Jj = [[0,0,0,0,fx,0], [0,0,0,-fy,0,0]]`` and gets
-``Jz = 0``, so BA must mask invalid edges through its weights. Tangent order ``[tau (3), phi (3)]`` and LEFT perturbations, as ``SE3.retr``:
+``X1 = [X, Y, Z, W]`` and ``q = 1/Z``. Here q := 0 wherever Z <= 0.2, i.e. on exactly the
+edges that are invalid. Upstream differs by path: its CUDA BA masks Z <= 0.2 (the rule kept
+here), while its PyTorch ``projective_ops`` zeroes q only where ``|Z| <= 0.2`` and keeps
+q = 1/Z for points behind the camera (Z < -0.2). Both BAs give invalid edges zero weight, so
+the choice changes only Jacobian rows that never reach a solve. Setting q := 0 does NOT zero
+the rows: an invalid edge keeps ``Jj = [[0,0,0,0,fx,0], [0,0,0,-fy,0,0]]`` and gets ``Jz = 0``,
+so BA must mask invalid edges through its weights. Tangent order ``[tau (3), phi (3)]`` and LEFT perturbations, as ``SE3.retr``:
 
 * ``Jj (B, E, 2, 6)``: derivative of the centre pixel w.r.t. ``delta`` for ``G[jj] <- exp(delta) G[jj]``
   (equivalently ``Gij <- exp(delta) Gij``)::

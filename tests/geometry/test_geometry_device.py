@@ -6,7 +6,9 @@ float32 paths agree with float64 to float32 accuracy.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from autoloop.geometry import SE3, Sim3
 from autoloop.geometry.align import umeyama
@@ -53,4 +55,14 @@ def test_patch_transform_and_umeyama_on_device(device):
     src = torch.randn(50, 3, generator=g, dtype=torch.float64)
     truth = Sim3.exp(torch.randn(7, generator=g, dtype=torch.float64))
     est = umeyama(src.float().to(device), truth.act(src).float().to(device))
-    torch.testing.assert_close(est.data.cpu().double().abs(), truth.data.abs(), atol=1e-4, rtol=1e-4)
+    assert est.data.device.type == torch.device(device).type
+    got, want = est.data.cpu().double(), truth.data
+    # Sim3 data [t, q, s]: translation and scale compare directly; q and -q are the same rotation,
+    # so the quaternion is compared after aligning its sign, and the rotation matrices as well
+    torch.testing.assert_close(got[:3], want[:3], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(got[7], want[7], atol=1e-5, rtol=1e-5)
+    sign = torch.sign(torch.dot(got[3:7], want[3:7]))
+    torch.testing.assert_close(sign * got[3:7], want[3:7], atol=1e-5, rtol=0)
+    rot = Rotation.from_quat(got[3:7].numpy()).as_matrix()
+    np.testing.assert_allclose(rot, Rotation.from_quat(want[3:7].numpy()).as_matrix(), atol=1e-5)
+    torch.testing.assert_close(est.act(src.float().to(device)).cpu().double(), truth.act(src), atol=1e-3, rtol=1e-4)
