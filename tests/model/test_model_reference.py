@@ -1,8 +1,12 @@
-"""The model reproduces upstream DPVO's own module outputs stored in ../shared/reference.
+"""The model reproduces upstream DPVO's own module outputs (``tests/fixtures/reference/dpvo_reference.pt``).
 
-``dpvo_reference.pt`` was produced by upstream's modules (see ``dpvo_reference.md``); the
+The fixture was produced by upstream's modules (provenance in ``tests/fixtures/README.md``); the
 weights are random but carry upstream's exact key names, and they are loaded here through
 ``autoloop.load_model`` from both the plain and the DDP-prefixed state dict.
+
+Tolerances are the claims the README makes: what is exact is compared bit for bit (normalisation,
+patch extraction, neighbour indices), the rest to a max absolute error a little above what was
+measured (float32; different BLAS builds reorder sums): see ``MAX_ABS_ERROR``.
 """
 
 from __future__ import annotations
@@ -19,13 +23,29 @@ from autoloop.model.encoder import normalize_images
 from autoloop.ops.corr import corr, corr_reference
 from autoloop.ops.neighbors import neighbors, neighbors_reference
 
-TOL = dict(rtol=1e-4, atol=1e-4)
+#: largest absolute difference allowed per output; 0 means bit-identical. Measured on the
+#: development machine (2-core x86, torch 2.13 CPU): fmap 3.0e-7, imap 1.5e-7 (values up to 1.9);
+#: corr 1.9e-6 (kernel) and 5.7e-6 (reference) on values up to 15.6; update net 3.8e-6,
+#: delta 1.6e-6, weight 4.8e-7 (values up to 4.7).
+MAX_ABS_ERROR = {
+    "images_norm": 0.0,
+    "fmap": 3e-6, "imap": 3e-6,
+    "gmap": 0.0, "imap_patches": 0.0, "patches": 0.0,
+    "corr_level1": 8e-6, "corr_level4": 8e-6, "corr_out": 8e-6,
+    "update_out_net": 5e-6, "update_out_delta": 5e-6, "update_out_weight": 5e-6,
+}
 
 
 def assert_close(actual, expected, name):
+    key = name.split(" ")[0]
     assert actual.shape == expected.shape, f"{name}: shape {tuple(actual.shape)} != {tuple(expected.shape)}"
+    assert actual.dtype == expected.dtype, f"{name}: dtype {actual.dtype} != {expected.dtype}"
     diff = (actual - expected).abs().max().item()
-    assert torch.allclose(actual, expected, **TOL), f"{name}: max abs diff {diff:.3g}"
+    limit = MAX_ABS_ERROR[key]
+    if limit == 0.0:
+        assert torch.equal(actual, expected), f"{name}: must be exact, max abs diff {diff:.3g}"
+    else:
+        assert diff <= limit, f"{name}: max abs diff {diff:.3g} > {limit:.1g}"
 
 
 @pytest.fixture(scope="module", params=["state_dict", "state_dict_ddp"])
@@ -37,8 +57,8 @@ def loaded(request, reference_fixture, tmp_path_factory):
     return model, reference_fixture
 
 
-def test_state_dict_names_and_shapes_match_upstream(shared_dir):
-    spec = json.loads((shared_dir / "reference" / "dpvo_state_dict.json").read_text())
+def test_state_dict_names_and_shapes_match_upstream(fixtures_dir):
+    spec = json.loads((fixtures_dir / "reference" / "dpvo_state_dict.json").read_text())
     expected = {k: tuple(v["shape"]) for k, v in spec["state_dict"].items()}
     state = DPVONet().state_dict()
     got = {k: tuple(v.shape) for k, v in state.items()}
