@@ -1,19 +1,27 @@
-"""The end-to-end demo behind ``make demo``: every stage that exists, on the built-in data.
+"""The end-to-end demo behind ``make demo``: the whole AutoLoop chain on the built-in data.
 
-1. render synthetic loop scenes (TartanAir layout) — ``autoloop.data.synthetic``;
-2. build the loop-closure database over them and print its report — ``autoloop.loops.build``;
-3. run fine-tuning steps of the DPVO network on a clip holding a verified loop pair, with
-   the flow, pose and loop losses and ``w_loop`` set by the DDPG controller —
-   ``autoloop.model`` + ``autoloop.losses`` + ``autoloop.curriculum``.
+1. render synthetic scenes in TartanAir's layout: training scenes with revisits, and held-out
+   scenes that training never sees — ``autoloop.data.synthetic``;
+2. build the loop-closure database over the training scenes and print its report —
+   ``autoloop.loops``;
+3. fine-tune with ``configs/finetune_tiny.yaml`` (loop clips, flow + pose + loop losses, w_loop
+   from the DDPG agent, checkpoints, TensorBoard) — ``autoloop.train``;
+4. evaluate the starting and the fine-tuned weights on the held-out scenes (VO, evo ATE after
+   Sim(3) alignment, FPS), and the ground-truth oracle as the floor of the chain —
+   ``autoloop.inference`` + ``autoloop.eval``;
+5. one before/after table and a guide to the files written.
 
-No pretrained weights can be assumed, so step 3 starts from random weights unless
-``--weights dpvo.pth`` is given: it shows the pieces working together, not accuracy.
-Every stage resumes: a second run reuses what the first wrote.
+No pretrained weights can be assumed here, so by default the chain starts from seeded random
+weights and the numbers show the pieces working together, not accuracy. ``--weights dpvo.pth``
+starts from DPVO's checkpoint instead. Every stage resumes: a second run reuses what the first
+wrote.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,23 +29,33 @@ from typing import Optional
 
 __all__ = ["DemoConfig", "main"]
 
+REPO = Path(__file__).resolve().parents[1]
+
+#: training scenes (revisiting paths, so the loop database has pairs) and held-out scenes
+TRAIN_SCENES = (("room", "loop"), ("street", "figure8"), ("room", "back_and_forth"))
+HELDOUT_SCENES = (("room", "revisit"),)
+
 
 @dataclass(frozen=True)
 class DemoConfig:
     """Options of the demo (command line: ``scripts/demo.py``)."""
 
-    #: output folder: ``data/`` (scenes), ``loops.db`` (+ report), ``train/`` (logs).
+    #: output folder (``data/``, ``loops.db``, ``finetune/``, ``eval_*/``, ``results.md``).
     out: Path = Path("demo_out")
-    #: frames per synthetic sequence.
+    #: frames per training scene.
     frames: int = 240
+    #: frames per held-out scene.
+    heldout_frames: int = 120
     #: image width and height of the synthetic scenes.
     width: int = 320
     height: int = 240
-    #: master seed of every stage.
+    #: master seed of every stage (held-out scenes use seeds from 1000 on).
     seed: int = 0
-    #: fine-tuning steps run in stage 3 (0 skips it).
-    train_steps: int = 2
-    #: optional DPVO / AutoLoop checkpoint to start stage 3 from.
+    #: fine-tuning steps (``configs/finetune_tiny.yaml`` otherwise; 0 skips stages 3-4's "after").
+    train_steps: int = 12
+    #: VO runs per held-out scene (the paper: 5; the ATE is their median).
+    eval_trials: int = 1
+    #: DPVO / AutoLoop checkpoint to start from (None: seeded random weights).
     weights: Optional[Path] = None
 
 
@@ -45,20 +63,20 @@ def _banner(text: str) -> None:
     print(f"\n=== {text} ===", flush=True)
 
 
-def make_scenes(cfg: DemoConfig) -> Path:
+def make_scenes(cfg: DemoConfig) -> tuple[Path, Path]:
+    """Render the training and held-out scenes; returns their two roots."""
     from autoloop.data.synthetic import SyntheticConfig, generate
 
-    root = cfg.out / "data"
-    scenes = [  # one indoor lap scene, one street scene with a figure-eight, one without revisits
-        SyntheticConfig(world="room", path="loop"),
-        SyntheticConfig(world="street", path="figure8"),
-        SyntheticConfig(world="room", path="straight"),
-    ]
-    for index, scene in enumerate(scenes):
-        scene = SyntheticConfig(**{**scene.__dict__, "frames": cfg.frames, "width": cfg.width,
-                                   "height": cfg.height, "seed": cfg.seed + index})
-        generate(root / f"scene{index}", scene, progress=True)
-    return root
+    train_root, heldout_root = cfg.out / "data" / "train", cfg.out / "data" / "heldout"
+    for index, (world, path) in enumerate(TRAIN_SCENES):
+        scene = SyntheticConfig(world=world, path=path, frames=cfg.frames, width=cfg.width,
+                                height=cfg.height, seed=cfg.seed + index)
+        generate(train_root / f"scene{index}", scene, progress=True)
+    for index, (world, path) in enumerate(HELDOUT_SCENES):
+        scene = SyntheticConfig(world=world, path=path, frames=cfg.heldout_frames, width=cfg.width,
+                                height=cfg.height, seed=cfg.seed + 1000 + index)
+        generate(heldout_root / f"heldout{index}", scene, progress=True)
+    return train_root, heldout_root
 
 
 def build_loops(cfg: DemoConfig, root: Path) -> Path:
@@ -66,36 +84,134 @@ def build_loops(cfg: DemoConfig, root: Path) -> Path:
     from autoloop.loops.build import main as build_main
     from autoloop.loops.config import LoopConfig
 
-    loops_cfg = load_config(LoopConfig, Path(__file__).resolve().parents[1] / "configs" / "loops.yaml")
+    loops_cfg = load_config(LoopConfig, REPO / "configs" / "loops.yaml")
     return build_main(loops_cfg, root, cfg.out / "loops.db", report=True, progress=True)
+
+
+def starting_weights(cfg: DemoConfig) -> Path:
+    """The weights both "before" and fine-tuning start from: ``cfg.weights`` or seeded random ones."""
+    if cfg.weights is not None:
+        return Path(cfg.weights)
+    import torch
+
+    from autoloop.model.network import AutoLoopNet
+    from autoloop.utils.io import atomic_torch_save
+
+    path = cfg.out / "start_model.pth"
+    if not path.is_file():
+        torch.manual_seed(cfg.seed)
+        atomic_torch_save(AutoLoopNet().state_dict(), path)
+    return path
+
+
+def finetune(cfg: DemoConfig, train_root: Path, db_path: Path, weights: Path) -> Path:
+    """Fine-tune from ``weights``; returns the exported ``model.pth`` (resumes a finished or cut run)."""
+    from autoloop.train import load_train_config
+    from autoloop.train import main as train_main
+    from autoloop.train.checkpoints import list_checkpoints
+
+    train_cfg = load_train_config(REPO / "configs" / "finetune_tiny.yaml", [f"steps={cfg.train_steps}"])
+    run_dir = cfg.out / "finetune"
+    train_cfg = dataclasses.replace(train_cfg, data_roots=[train_root], loops_db=db_path,
+                                    weights=weights, out=run_dir, seed=cfg.seed)
+    train_main(train_cfg, resume=bool(list_checkpoints(run_dir)))
+    return run_dir / "model.pth"
+
+
+def evaluate(cfg: DemoConfig, heldout_root: Path, name: str, weights: Optional[Path], oracle: bool = False):
+    from autoloop.eval import EvalConfig
+    from autoloop.eval import main as eval_main
+
+    eval_cfg = EvalConfig(dataset="tartanair", root=heldout_root, out=cfg.out / f"eval_{name}",
+                          weights=weights, trials=1 if oracle else cfg.eval_trials, seed=1234,
+                          vo_config=REPO / "configs" / "vo" / "default.yaml", oracle=oracle)
+    return eval_main(eval_cfg)
+
+
+def _cell(value) -> str:
+    return "failed" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.3f}"
+
+
+def comparison_table(runs: dict) -> str:
+    """Markdown: one row per held-out scene, ATE (m) and FPS of each run side by side."""
+    names = [name for name in runs if runs[name] is not None]
+    header = "| scene | " + " | ".join(f"{n} ATE [m] | {n} FPS" for n in names) + " |"
+    lines = [header, "|" + "---|" * (1 + 2 * len(names))]
+    scenes = [s.name for s in runs[names[0]].sequences]
+    for scene in scenes:
+        cells = []
+        for name in names:
+            seq = next((s for s in runs[name].sequences if s.name == scene), None)
+            cells += [_cell(seq.median_ate if seq else None), _cell(seq.fps if seq else None)]
+        lines.append(f"| {scene} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+GUIDE = """Files written under {out}:
+  data/train/, data/heldout/   rendered scenes (TartanAir layout: image_left/, depth_left/, pose_left.txt)
+  loops.db (+ report PNG)      the loop-closure database of the training scenes
+  start_model.pth              the starting weights (seeded random unless --weights)
+  finetune/                    the fine-tuning run: config.yaml, metrics.jsonl, checkpoints/, model.pth,
+                               tensorboard/ (tensorboard --logdir {out}/finetune), training.png
+  eval_before/, eval_after/    VO on the held-out scenes: trajectories (TUM), results.md/json/csv, plots
+  eval_oracle/                 the same chain with the ground-truth oracle in place of the network
+  results.md                   the before/after table below
+
+The same chain with DPVO's checkpoint and real TartanAir:
+  python scripts/precompute_loops.py --root TARTANAIR --out loops.db --report
+  python scripts/finetune.py --config configs/finetune.yaml --data-root TARTANAIR --loops loops.db \\
+      --weights dpvo.pth --out runs/autoloop
+  python scripts/eval.py --dataset tartanair --root TARTANAIR --weights dpvo.pth --out runs/eval_dpvo
+  python scripts/eval.py --dataset tartanair --root TARTANAIR --weights runs/autoloop/model.pth --out runs/eval_autoloop"""
 
 
 def main(cfg: DemoConfig) -> dict:
     from autoloop.ops._backend import format_backend_info
+    from autoloop.utils.io import atomic_write_text
 
     print(format_backend_info(), flush=True)
     cfg.out.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
     t0 = time.perf_counter()
 
-    _banner("1/3 synthetic scenes")
-    root = make_scenes(cfg)
-    summary["scenes"] = str(root)
+    _banner("1/5 synthetic scenes (training and held-out)")
+    train_root, heldout_root = make_scenes(cfg)
 
-    _banner("2/3 loop-closure database")
-    db_path = build_loops(cfg, root)
+    _banner("2/5 loop-closure database of the training scenes")
+    db_path = build_loops(cfg, train_root)
     from autoloop.loops import LoopDatabase
 
     with LoopDatabase.open(db_path) as db:
         summary["loop_database"] = {"path": str(db_path), **db.summary()}
 
+    start = starting_weights(cfg)
+    finetuned = None
     if cfg.train_steps > 0:
-        _banner("3/3 fine-tuning steps with the loop loss and the DDPG curriculum")
-        from autoloop.demo_train import run_training_demo
+        _banner(f"3/5 fine-tuning ({cfg.train_steps} steps of configs/finetune_tiny.yaml)")
+        finetuned = finetune(cfg, train_root, db_path, start)
+        from autoloop.train.plot import plot_run
 
-        summary["training"] = run_training_demo(cfg, db_path)
+        print(f"training curves: {plot_run(cfg.out / 'finetune', smooth=3)}")
 
+    _banner("4/5 evaluation on the held-out scenes: before, after, oracle")
+    runs = {"before": evaluate(cfg, heldout_root, "before", start),
+            "after": evaluate(cfg, heldout_root, "after", finetuned) if finetuned else None,
+            "oracle": evaluate(cfg, heldout_root, "oracle", None, oracle=True)}
+
+    _banner("5/5 results")
+    table = comparison_table(runs)
+    start_kind = str(cfg.weights) if cfg.weights else "seeded random weights"
+    note = ("" if cfg.weights else
+            "\nStarting from random weights, 'before' and 'after' show the chain working, not accuracy: "
+            "a few CPU steps cannot teach a random network VO. The oracle column (ground-truth flow in "
+            "place of the network) is the floor the chain reaches when the network is right.\n")
+    text = (f"# AutoLoop demo: before / after fine-tuning\n\nstart: {start_kind}; fine-tuning: "
+            f"{cfg.train_steps} steps; ATE after Sim(3) alignment (evo -as), median of "
+            f"{cfg.eval_trials} trial(s)\n\n{table}\n{note}")
+    atomic_write_text(cfg.out / "results.md", text)
+    print(text)
+    summary["results"] = str(cfg.out / "results.md")
     summary["seconds"] = round(time.perf_counter() - t0, 1)
-    _banner("summary")
+    print(GUIDE.format(out=cfg.out))
     print(json.dumps(summary, indent=2, default=str))
     return summary
