@@ -12,7 +12,7 @@ with gradients, always the differentiable ``ba_reference`` in the inputs' dtype 
 training). Without gradients (validation under ``torch.no_grad``) the default runs the
 extension kernel, which is faster and computes in float64 inside, so validation numbers can
 differ from a training-mode forward at float32 round-off (poses by ≈6e-6, inverse depths
-by ≈7e-5 after three iterations of a random-weight network, ``tests/model/test_ba_layer.py``); ``no_grad_kernel=False`` runs the reference there too, so validation computes
+by ≈7e-5 after three iterations of a random-weight network, ``tests/model/test_network.py``); ``no_grad_kernel=False`` runs the reference there too, so validation computes
 exactly as training does.
 """
 

@@ -17,7 +17,11 @@ import platform
 
 import torch
 
-__all__ = ["backend_info", "extension_for", "load_extension", "format_backend_info", "register_op"]
+__all__ = ["backend_info", "extension_for", "load_extension", "format_backend_info", "register_op", "log_fallback",
+           "opmath_dtype", "HALF_DTYPES", "debug_checks"]
+
+#: Reduced-precision dtypes the corr and patchify kernels read natively (sums in float32).
+HALF_DTYPES = (torch.float16, torch.bfloat16)
 
 log = logging.getLogger("autoloop.ops")
 
@@ -52,12 +56,32 @@ def extension_for(tensor: torch.Tensor, op: str) -> bool:
     device = tensor.device.type
     if ext is not None and (device == "cpu" or (device == "cuda" and _cuda_compiled())):
         return True
-    key = (op, device)
+    why = _state["error"] if ext is None else f"the {device} half of autoloop._C was not compiled"
+    log_fallback(op, f"on {device}: {why}")
+    return False
+
+
+def log_fallback(op: str, reason: str, level: int = logging.WARNING) -> None:
+    """Log, once per (op, reason), that ``op`` runs its pure-PyTorch reference and why."""
+    key = (op, reason)
     if key not in _warned:
         _warned.add(key)
-        why = _state["error"] if ext is None else f"the {device} half of autoloop._C was not compiled"
-        log.warning("autoloop.ops.%s on %s uses the pure-PyTorch reference (%s)", op, device, why)
-    return False
+        log.log(level, "autoloop.ops.%s uses the pure-PyTorch reference (%s)", op, reason)
+
+
+def opmath_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The dtype sums and coordinates are kept in: float32 for the half types, else ``dtype``."""
+    return torch.float32 if dtype in HALF_DTYPES else dtype
+
+
+def debug_checks() -> bool:
+    """``AUTOLOOP_DEBUG_CHECKS=1``: also run the checks that cost a host sync on CUDA (index ranges)."""
+    return os.environ.get("AUTOLOOP_DEBUG_CHECKS", "0").lower() in ("1", "true", "yes")
+
+
+def needs_range_check(tensor: torch.Tensor) -> bool:
+    """Index-range checks run on CPU always (no sync there) and on other devices only in debug mode."""
+    return tensor.device.type == "cpu" or debug_checks()
 
 
 _registered: set = set()

@@ -20,7 +20,9 @@ import torch
 
 from autoloop.geometry import SE3
 from autoloop.geometry.patch_transform import transform_patches
-from autoloop.ops._backend import extension_for, register_op
+import logging
+
+from autoloop.ops._backend import extension_for, log_fallback, needs_range_check, register_op
 
 __all__ = ["ba", "ba_reference", "DEPTH_UPDATES"]
 
@@ -60,7 +62,11 @@ def ba(
     """
     floats = (poses, patches, intrinsics, targets, weights)
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in floats)
-    if not grad and poses.dtype in (torch.float32, torch.float64) and extension_for(poses, "ba"):
+    if grad:  # by design: the kernel has no backward
+        log_fallback("ba", "inputs need a gradient: the differentiable reference runs", logging.INFO)
+    elif poses.dtype not in (torch.float32, torch.float64):
+        log_fallback("ba", f"dtype {poses.dtype}: the kernel takes float32 or float64")
+    elif extension_for(poses, "ba"):
         _check_inputs(poses, patches, intrinsics, targets, weights, ii, jj, kk, t0, t1, iterations, depth_update)
         register_op("ba", fake=_fake_ba)
         box = None if bounds is None else [float(b) for b in bounds]
@@ -266,7 +272,7 @@ def _check_inputs(poses, patches, intrinsics, targets, weights, ii, jj, kk, t0, 
     for name, t in (("ii", ii), ("jj", jj), ("kk", kk)):
         if t.dtype not in (torch.int32, torch.int64) or t.device != poses.device:
             raise TypeError(f"ba: {name} must be an int64 (or int32) tensor on {poses.device}, got {t.dtype} on {t.device}")
-    if E:
+    if E and needs_range_check(ii):  # on GPUs a host sync: only with AUTOLOOP_DEBUG_CHECKS=1
         for name, t, size in (("ii", ii, N), ("jj", jj, N), ("kk", kk, patches.shape[0])):
             lo, hi = int(t.min()), int(t.max())
             if lo < 0 or hi >= size:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import torch
 
-from autoloop.ops._backend import extension_for, register_op
+from autoloop.ops._backend import HALF_DTYPES, extension_for, log_fallback, needs_range_check, opmath_dtype, register_op
 
 __all__ = ["corr", "corr_reference"]
 
@@ -42,27 +42,38 @@ def corr(
     """Correlation of patch features with frame features (see the module docstring).
 
     Runs the extension's kernel (``torch.ops.autoloop.corr_forward`` / ``corr_backward``) when
-    it is built for the inputs' device and dtype (float32, float64), else
-    :func:`corr_reference`. The kept-edge draw uses ``generator`` exactly as the reference does,
+    it is built for the inputs' device, for float64, float32, float16 and bfloat16 maps (the
+    half types are read as stored and summed in float32; the result and the gradients are
+    rounded once to the maps' dtype), else :func:`corr_reference` (logged once per reason). The kept-edge draw uses ``generator`` exactly as the reference does,
     so both give the same values and gradients for the same generator state. Arguments and
     result as in :func:`corr_reference`. Passing ``fmap2`` with channels-last storage
     (``x.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)``) saves the kernel a
     transposing copy.
     """
+    _check_inputs(fmap1, fmap2, coords, ii, jj, radius, dropout)
     if not _kernel_ready(fmap1):
         return corr_reference(fmap1, fmap2, coords, ii, jj, radius, dropout, generator)
-    _check_inputs(fmap1, fmap2, coords, ii, jj, radius, dropout)
     kept_edges = None
     needs_grad = torch.is_grad_enabled() and (fmap1.requires_grad or fmap2.requires_grad)
     if dropout < 1.0 and needs_grad:
         keep = torch.rand(ii.shape[0], generator=generator, device=fmap1.device) < dropout
         kept_edges = keep.nonzero().view(-1)
-    coords = coords.detach().to(fmap1.dtype)
+    coords = coords.detach().to(opmath_dtype(fmap1.dtype))  # half coordinates would lose sub-pixels
     return torch.ops.autoloop.corr_forward(fmap1, fmap2, coords, ii.long(), jj.long(), int(radius), kept_edges)
 
 
+#: Largest patch side the CPU half supports (kMaxPatch in include/corr_cpu_kernels.h).
+_CPU_MAX_PATCH = 8
+
+
 def _kernel_ready(fmap1: torch.Tensor) -> bool:
-    if fmap1.dtype not in (torch.float32, torch.float64) or not extension_for(fmap1, "corr"):
+    if not fmap1.is_floating_point():
+        log_fallback("corr", f"dtype {fmap1.dtype} has no kernel")
+        return False
+    if not extension_for(fmap1, "corr"):
+        return False
+    if fmap1.device.type == "cpu" and fmap1.shape[-1] > _CPU_MAX_PATCH:
+        log_fallback("corr", f"patch side {fmap1.shape[-1]} > {_CPU_MAX_PATCH} on CPU")
         return False
     register_op("corr_forward", fake=_fake_forward, backward=_backward, setup_context=_setup_context)
     register_op("corr_backward", fake=_fake_backward)
@@ -123,9 +134,13 @@ def corr_reference(
 
     Returns:
         (B, E, 2r+1, 2r+1, P, P) correlation, dtype of ``fmap1``; axis 2 = x-offset,
-        axis 3 = y-offset.
+        axis 3 = y-offset. Half-precision maps are computed in float32 and rounded once (as
+        the kernels do); their gradients likewise.
     """
     _check_inputs(fmap1, fmap2, coords, ii, jj, radius, dropout)
+    if fmap1.dtype in HALF_DTYPES:
+        return corr_reference(fmap1.float(), fmap2.float(), coords.float(), ii, jj, radius, dropout,
+                              generator).to(fmap1.dtype)
     E = ii.shape[0]
     keep = None
     needs_grad = torch.is_grad_enabled() and (fmap1.requires_grad or fmap2.requires_grad)
@@ -155,9 +170,9 @@ def _check_inputs(fmap1, fmap2, coords, ii, jj, radius, dropout) -> None:
         raise ValueError(f"corr: radius must be >= 0, got {radius}")
     if not 0.0 <= dropout <= 1.0:
         raise ValueError(f"corr: dropout is a keep probability in [0, 1], got {dropout}")
-    if E and (int(ii.min()) < 0 or int(ii.max()) >= K):
+    if E and needs_range_check(ii) and (int(ii.min()) < 0 or int(ii.max()) >= K):  # a sync on GPUs
         raise IndexError(f"corr: ii must index fmap1's {K} patches, got range [{int(ii.min())}, {int(ii.max())}]")
-    if E and (int(jj.min()) < 0 or int(jj.max()) >= fmap2.shape[1]):
+    if E and needs_range_check(jj) and (int(jj.min()) < 0 or int(jj.max()) >= fmap2.shape[1]):
         raise IndexError(
             f"corr: jj must index fmap2's {fmap2.shape[1]} frames, got range [{int(jj.min())}, {int(jj.max())}]"
         )

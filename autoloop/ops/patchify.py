@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from autoloop.ops._backend import extension_for, load_extension, register_op
+from autoloop.ops._backend import HALF_DTYPES, extension_for, load_extension, log_fallback, opmath_dtype, register_op
 
 __all__ = ["patchify", "patchify_reference"]
 
@@ -34,9 +34,12 @@ def patchify_reference(fmap: torch.Tensor, coords: torch.Tensor, radius: int) ->
 
     Returns:
         (B, M, C, 2r+1, 2r+1): entry [b, m, c, i, j] samples fmap[b, c] bilinearly at
-        (y + i − r, x + j − r), each tap outside the map reading 0.
+        (y + i − r, x + j − r), each tap outside the map reading 0. Half-precision maps are
+        sampled in float32 and rounded once, as the kernels do.
     """
     _check(fmap, coords, radius)
+    if fmap.dtype in HALF_DTYPES:
+        return patchify_reference(fmap.float(), coords.float(), radius).to(fmap.dtype)
     B, C, H, W = fmap.shape
     M, D = coords.shape[1], 2 * radius + 1
     coords = coords.detach().to(fmap.dtype)
@@ -82,15 +85,22 @@ def _fake_backward(grad, coords, radius, height, width):
 def _kernel_ready(fmap: torch.Tensor) -> bool:
     if load_extension() is None or not extension_for(fmap, "patchify"):
         return False
+    if not fmap.is_floating_point():
+        log_fallback("patchify", f"dtype {fmap.dtype} has no kernel")
+        return False
     register_op("patchify_forward", fake=_fake_forward, backward=_backward, setup_context=_setup_context)
     register_op("patchify_backward", fake=_fake_backward)
     return True
 
 
 def patchify(fmap: torch.Tensor, coords: torch.Tensor, radius: int) -> torch.Tensor:
-    """Windows of ``fmap`` around ``coords``; see ``patchify_reference`` for shapes and semantics."""
+    """Windows of ``fmap`` around ``coords``; see ``patchify_reference`` for shapes and semantics.
+
+    The kernel reads float64, float32, float16 and bfloat16 maps (half types: sums in float32,
+    the centres passed in float32, the result rounded once).
+    """
     _check(fmap, coords, radius)
     if _kernel_ready(fmap):
-        coords = coords.detach().to(fmap.dtype).contiguous()
+        coords = coords.detach().to(opmath_dtype(fmap.dtype)).contiguous()
         return torch.ops.autoloop.patchify_forward(fmap.contiguous(), coords, int(radius))
     return patchify_reference(fmap, coords, int(radius))

@@ -11,6 +11,11 @@
 //   forward   over the edges in that order (each output element is written by one edge);
 //   backward  over bins of whole frames, dealt by edge count (longest first): a bin owns its
 //             frames' fmap2 gradient and keeps a private fmap1 gradient, summed at the end.
+//
+// Half types (float16, bfloat16) are widened to float32 in the channels-last copy the kernels
+// read anyway (one pass over the maps, fused with the transpose), run through the float32
+// kernels and rounded once at the end, so every sum accumulates in float32. This CPU has no
+// half-precision FMA worth using for a C-vector dot product, so nothing is lost by widening.
 #include <ATen/Parallel.h>
 
 #include <algorithm>
@@ -96,6 +101,16 @@ SpatialOrder<T> spatial_order(const T* xy, const int64_t* jj, const int64_t* edg
   return out;
 }
 
+bool is_half(const at::Tensor& x) {
+  return x.scalar_type() == at::kHalf || x.scalar_type() == at::kBFloat16;
+}
+
+// (B, M, C, X, Y) half tensor -> float32 with channels-last storage, viewed in the same shape.
+at::Tensor widen_channels_last(const at::Tensor& x) {
+  const auto view = x.permute({0, 1, 3, 4, 2});
+  return at::empty(view.sizes(), x.options().dtype(at::kFloat)).copy_(view).permute({0, 1, 4, 2, 3});
+}
+
 void check_index_range(const int64_t* index, int64_t n, int64_t bound, const char* name, const char* what) {
   for (int64_t i = 0; i < n; ++i)
     TORCH_CHECK(index[i] >= 0 && index[i] < bound, name, " must index the ", bound, " ", what, ", got ", index[i],
@@ -110,6 +125,11 @@ at::Tensor corr_forward_cpu(const at::Tensor& fmap1_in, const at::Tensor& fmap2_
   AUTOLOOP_CHECK_CPU(fmap1_in);
   const CorrSizes s = autoloop::corr_check_inputs(fmap1_in, fmap2_in, coords_in, ii_in, jj_in, radius, kept_edges);
   TORCH_CHECK(s.P <= kMaxPatch, "fmap1 patch side P must be <= ", kMaxPatch, " on CPU, got ", s.P);
+  if (is_half(fmap1_in)) {
+    return corr_forward_cpu(widen_channels_last(fmap1_in), widen_channels_last(fmap2_in), coords_in, ii_in, jj_in,
+                            radius, kept_edges)
+        .to(fmap1_in.scalar_type());
+  }
   const auto f1 = channels_last(fmap1_in), f2 = channels_last(fmap2_in);
   const auto coords = coords_in.contiguous();
   const auto ii = ii_in.contiguous(), jj = jj_in.contiguous();
@@ -188,11 +208,13 @@ std::tuple<at::Tensor, at::Tensor> corr_backward_cpu(const at::Tensor& grad_in, 
   AUTOLOOP_CHECK_CPU(fmap1_in);
   const CorrSizes s = autoloop::corr_check_inputs(fmap1_in, fmap2_in, coords_in, ii_in, jj_in, radius, kept_edges_in);
   TORCH_CHECK(s.P <= kMaxPatch, "fmap1 patch side P must be <= ", kMaxPatch, " on CPU, got ", s.P);
-  TORCH_CHECK(grad_in.dim() == 6 && grad_in.size(0) == s.B && grad_in.size(1) == s.E && grad_in.size(2) == s.D &&
-                  grad_in.size(3) == s.D && grad_in.size(4) == s.P && grad_in.size(5) == s.P,
-              "grad must have shape (B, E, D, D, P, P) = (", s.B, ", ", s.E, ", ", s.D, ", ", s.D, ", ", s.P, ", ",
-              s.P, "), got ", grad_in.sizes());
-  AUTOLOOP_CHECK_SAME_DTYPE(grad_in, fmap1_in);
+  autoloop::corr_check_grad(grad_in, fmap1_in, s);
+  if (is_half(fmap1_in)) {
+    const auto grads = corr_backward_cpu(grad_in.to(at::kFloat), widen_channels_last(fmap1_in),
+                                         widen_channels_last(fmap2_in), coords_in, ii_in, jj_in, radius, kept_edges_in);
+    // .to keeps the channels-last strides
+    return {std::get<0>(grads).to(fmap1_in.scalar_type()), std::get<1>(grads).to(fmap1_in.scalar_type())};
+  }
   const auto f1 = channels_last(fmap1_in), f2 = channels_last(fmap2_in);
   const auto grad = grad_in.contiguous(), coords = coords_in.contiguous();
   const auto ii = ii_in.contiguous(), jj = jj_in.contiguous();

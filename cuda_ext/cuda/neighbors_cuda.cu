@@ -1,6 +1,8 @@
 // CUDA half of neighbors: two stable device sorts (by target frame, then by patch id) order
 // the edges as the op defines; one kernel then links consecutive edges of the same patch.
+// No host sync: the sorts and the link kernel stay on the current stream of kk's device.
 #include <c10/cuda/CUDAException.h>
+#include <c10/cuda/CUDAGuard.h>
 #include <c10/cuda/CUDAStream.h>
 #include <torch/extension.h>
 
@@ -25,6 +27,7 @@ __global__ void link_kernel(const int64_t* __restrict__ order, const int64_t* __
 std::tuple<at::Tensor, at::Tensor> neighbors_cuda(const at::Tensor& kk_in, const at::Tensor& jj_in) {
   AUTOLOOP_CHECK_CUDA(kk_in);
   autoloop::neighbors_check_inputs(kk_in, jj_in);
+  const c10::cuda::CUDAGuard guard(kk_in.device());
   const auto kk = kk_in.contiguous(), jj = jj_in.contiguous();
   const int64_t E = kk.size(0);
   auto ix = at::full({E}, -1, kk.options()), jx = at::full({E}, -1, kk.options());

@@ -14,3 +14,32 @@
               (x).scalar_type(), " and ", (y).scalar_type())
 #define AUTOLOOP_CHECK_LONG(x) \
   TORCH_CHECK((x).scalar_type() == at::kLong, #x " must be an int64 tensor, got ", (x).scalar_type())
+
+#include <cstdlib>
+#include <cstring>
+
+#include <ATen/OpMathType.h>
+
+namespace autoloop {
+
+// Coordinates and other continuous inputs travel in the op-math dtype of the features they
+// index (float32 for float16 / bfloat16 maps, else the maps' own dtype).
+inline void check_opmath_dtype(const at::Tensor& coords, const at::Tensor& fmap) {
+  TORCH_CHECK(coords.scalar_type() == at::toOpMathType(fmap.scalar_type()), "coords must have dtype ",
+              at::toOpMathType(fmap.scalar_type()), " (the op-math dtype of the map's ", fmap.scalar_type(),
+              "), got ", coords.scalar_type());
+}
+
+// Checks that would cost a device-to-host sync (index ranges of CUDA tensors) run only when
+// AUTOLOOP_DEBUG_CHECKS=1 is set in the environment (read once); the CPU halves always check,
+// since there it costs no sync. Out-of-range indices on CUDA without it are undefined (as in
+// any gather), so run once with the switch when in doubt.
+inline bool debug_checks() {
+  static const bool on = [] {
+    const char* v = std::getenv("AUTOLOOP_DEBUG_CHECKS");
+    return v != nullptr && (std::strcmp(v, "1") == 0 || std::strcmp(v, "true") == 0 || std::strcmp(v, "yes") == 0);
+  }();
+  return on;
+}
+
+}  // namespace autoloop

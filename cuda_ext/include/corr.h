@@ -4,7 +4,11 @@
 //   fmap1:  (B, K, C, P, P) patch features (any strides; read channels-last).
 //   fmap2:  (B, N, C, H, W) frame features of one pyramid level (read channels-last: pass a
 //           tensor whose storage is (B, N, H, W, C) to skip the transposing copy).
-//   coords: (B, E, 2, P, P) reprojected patch pixels (x, y) in fmap2 pixels, dtype of fmap1.
+//   coords: (B, E, 2, P, P) reprojected patch pixels (x, y) in fmap2 pixels, in the op-math
+//           dtype of fmap1 (float64 for float64, float32 for float32, float16 and bfloat16:
+//           half-precision coordinates would lose the sub-pixel part at map sizes of 100+).
+//   Half types (float16, bfloat16): the taps' dot products and the blend accumulate in float32
+//   and the result is rounded once to the maps' dtype; so are the backward's gradients.
 //   ii:     (E,) int64 patch index into fmap1;  jj: (E,) int64 frame index into fmap2.
 //   radius: r >= 0; T = 2r + 2 integer taps per axis, D = 2r + 1 outputs per axis.
 //   kept_edges: optional (E',) int64 edge indices whose feature gradients the backward
@@ -20,6 +24,8 @@
 //   The coordinates get no gradient.
 #pragma once
 #include <torch/extension.h>
+
+#include "checks.h"
 
 #include <optional>
 #include <tuple>
@@ -48,9 +54,9 @@ inline CorrSizes corr_check_inputs(const at::Tensor& fmap1, const at::Tensor& fm
               "fmap1 must have shape (B, K, C, P, P), got ", fmap1.sizes());
   TORCH_CHECK(fmap2.dim() == 5, "fmap2 must have shape (B, N, C, H, W), got ", fmap2.sizes());
   TORCH_CHECK(at::isFloatingType(fmap1.scalar_type()), "fmap1 must be floating point, got ", fmap1.scalar_type());
-  TORCH_CHECK(fmap2.scalar_type() == fmap1.scalar_type() && coords.scalar_type() == fmap1.scalar_type(),
-              "fmap1, fmap2 and coords must share a dtype, got ", fmap1.scalar_type(), ", ", fmap2.scalar_type(),
-              " and ", coords.scalar_type());
+  TORCH_CHECK(fmap2.scalar_type() == fmap1.scalar_type(), "fmap1 and fmap2 must share a dtype, got ",
+              fmap1.scalar_type(), " and ", fmap2.scalar_type());
+  autoloop::check_opmath_dtype(coords, fmap1);
   TORCH_CHECK(fmap2.size(0) == fmap1.size(0) && fmap2.size(2) == fmap1.size(2),
               "fmap2 (B, N, C, H, W) must share B and C with fmap1 ", fmap1.sizes(), ", got ", fmap2.sizes());
   TORCH_CHECK(ii.dim() == 1 && jj.dim() == 1 && ii.size(0) == jj.size(0),
@@ -76,6 +82,18 @@ inline CorrSizes corr_check_inputs(const at::Tensor& fmap1, const at::Tensor& fm
               "fmap1, fmap2, coords, ii and jj must be on one device");
   s.radius = radius, s.T = 2 * radius + 2, s.D = 2 * radius + 1;
   return s;
+}
+
+// The backward's extra checks, shared by the CPU and CUDA halves: grad is (B, E, D, D, P, P)
+// in the maps' dtype.
+inline void corr_check_grad(const at::Tensor& grad, const at::Tensor& fmap1, const CorrSizes& s) {
+  TORCH_CHECK(grad.dim() == 6 && grad.size(0) == s.B && grad.size(1) == s.E && grad.size(2) == s.D &&
+                  grad.size(3) == s.D && grad.size(4) == s.P && grad.size(5) == s.P,
+              "grad must have shape (B, E, D, D, P, P) = (", s.B, ", ", s.E, ", ", s.D, ", ", s.D, ", ", s.P, ", ",
+              s.P, "), got ", grad.sizes());
+  TORCH_CHECK(grad.scalar_type() == fmap1.scalar_type(), "grad and fmap1 must have the same dtype, got ",
+              grad.scalar_type(), " and ", fmap1.scalar_type());
+  TORCH_CHECK(grad.device() == fmap1.device(), "grad must be on the device of fmap1");
 }
 
 }  // namespace autoloop

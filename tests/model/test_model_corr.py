@@ -13,6 +13,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from autoloop.bench.problems import random_corr_problem
 from autoloop.ops.corr import corr, corr_reference
 
 
@@ -39,16 +40,9 @@ def grid_sample_corr(fmap1, fmap2, coords, ii, jj, radius):
 
 
 def random_problem(B=1, K=5, N=3, C=6, P=3, H=9, W=11, E=12, spread=4.0, dtype=torch.float64, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    fmap1 = torch.randn(B, K, C, P, P, generator=g, dtype=dtype)
-    fmap2 = torch.randn(B, N, C, H, W, generator=g, dtype=dtype)
-    ii = torch.randint(0, K, (E,), generator=g)
-    jj = torch.randint(0, N, (E,), generator=g)
-    # centres inside, near and beyond the borders; patch pixels at non-integer offsets
-    centre = torch.rand(B, E, 2, 1, 1, generator=g, dtype=dtype)
-    centre = centre * torch.tensor([W + 2 * spread, H + 2 * spread], dtype=dtype).view(1, 1, 2, 1, 1) - spread
-    coords = centre + 1.3 * torch.randn(B, E, 2, P, P, generator=g, dtype=dtype)
-    return fmap1, fmap2, coords, ii, jj
+    # patch pixels scattered around the centre at non-integer offsets
+    return random_corr_problem(B=B, K=K, N=N, C=C, P=P, H=H, W=W, E=E, spread=spread, dtype=dtype, seed=seed,
+                               patch_grid=False, jitter=1.3)
 
 
 @pytest.mark.parametrize("radius", [0, 1, 3])

@@ -11,6 +11,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from autoloop.bench.problems import random_corr_problem
 from autoloop.ops._backend import load_extension
 from autoloop.ops.corr import corr, corr_reference
 
@@ -19,19 +20,9 @@ needs_ext = pytest.mark.skipif(load_extension() is None, reason="autoloop._C is 
 TOL = {torch.float32: dict(rtol=1e-5, atol=1e-5), torch.float64: dict(rtol=1e-11, atol=1e-11)}
 
 
-def _problem(device, dtype, B=1, K=6, N=3, C=10, P=3, H=9, W=12, E=17, spread=4.0, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    fmap1 = torch.randn(B, K, C, P, P, generator=g, dtype=dtype)
-    fmap2 = torch.randn(B, N, C, H, W, generator=g, dtype=dtype)
-    ii = torch.randint(0, K, (E,), generator=g)
-    jj = torch.randint(0, N, (E,), generator=g)
-    # centres inside, near and beyond the borders; patch pixels roughly one pixel apart, as a
-    # reprojected 3x3 patch is, with sub-pixel jitter
-    centre = torch.rand(B, E, 2, 1, 1, generator=g, dtype=dtype)
-    centre = centre * torch.tensor([W + 2 * spread, H + 2 * spread], dtype=dtype).view(1, 1, 2, 1, 1) - spread
-    grid = torch.stack(torch.meshgrid(torch.arange(P, dtype=dtype), torch.arange(P, dtype=dtype), indexing="xy"))
-    coords = centre + grid - (P - 1) / 2 + 0.4 * torch.randn(B, E, 2, P, P, generator=g, dtype=dtype)
-    return [t.to(device) for t in (fmap1, fmap2, coords, ii, jj)]
+def _problem(device, dtype, **kw):
+    # patch pixels roughly one pixel apart, as a reprojected 3x3 patch is, with sub-pixel jitter
+    return list(random_corr_problem(dtype=dtype, device=device, patch_grid=True, jitter=0.4, **kw))
 
 
 def _run(op, fmap1, fmap2, coords, ii, jj, radius, grad, dropout=1.0, seed=None):
@@ -176,3 +167,84 @@ def test_kernel_rejects_bad_inputs():
         torch.ops.autoloop.corr_backward(torch.zeros(1, 17, 7, 7, 3, 3), fmap1, fmap2, coords, ii, jj, 3,
                                          torch.tensor([40]))
 
+
+
+# ------------------------------------------------------------------ half precision
+#: unit round-off of each half type: a float32 sum rounded once is within u·|x| of its value
+UNIT_ROUNDOFF = {torch.bfloat16: 2.0**-8, torch.float16: 2.0**-11}
+
+
+def _within_rounding(got, want64, dtype):
+    """|got − want| <= u·|want| + 1e-5·max|want| (the float32 sums' own error), elementwise."""
+    assert got.dtype == dtype
+    err = (got.double() - want64).abs()
+    bound = UNIT_ROUNDOFF[dtype] * want64.abs() + 1e-5 * want64.abs().max()
+    assert bool((err <= bound).all()), f"worst excess {float((err - bound).max()):.3g} over the rounding bound"
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_kernel_within_one_rounding_of_float64(device, dtype):
+    """bf16 / fp16 maps: values and both gradients within one rounding of the float64 twin run
+    on the same (half-representable) inputs, i.e. every sum accumulates in float32."""
+    fmap1, fmap2, coords, ii, jj = _problem(device, torch.float64, B=2, C=37, H=10, W=14, E=30, seed=31)
+    f1, f2 = fmap1.to(dtype), fmap2.to(dtype)
+    grad = torch.randn(2, 30, 7, 7, 3, 3, dtype=torch.float64, device=device).to(dtype)
+    coords32 = coords.float()
+    got = _run(corr, f1, f2, coords32, ii, jj, 3, grad)
+    want = _run(corr_reference, f1.double(), f2.double(), coords32.double(), ii, jj, 3, grad.double())
+    for g, w in zip(got, want):
+        _within_rounding(g, w, dtype)
+    # the half reference (the fallback path) meets the same bound
+    for g, w in zip(_run(corr_reference, f1, f2, coords32, ii, jj, 3, grad), want):
+        _within_rounding(g, w, dtype)
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_kernel_with_dropout_and_channels_last(device, dtype):
+    fmap1, fmap2, coords, ii, jj = _problem(device, torch.float64, E=25, seed=32)
+    f1, f2 = fmap1.to(dtype), fmap2.to(dtype).permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    grad = torch.randn(1, 25, 7, 7, 3, 3, device=device).to(dtype)
+    got = _run(corr, f1, f2, coords.float(), ii, jj, 3, grad, dropout=0.5, seed=3)
+    want = _run(corr_reference, f1.double(), f2.double(), coords.float().double(), ii, jj, 3, grad.double(),
+                dropout=0.5, seed=3)
+    for g, w in zip(got, want):
+        _within_rounding(g, w, dtype)
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_opcheck_half(device, dtype):
+    fmap1, fmap2, coords, ii, jj = _problem(device, torch.float32, E=9, seed=3)
+    f1, f2 = fmap1.to(dtype), fmap2.to(dtype)
+    corr(f1, f2, coords, ii, jj, 3)  # registers the fake and autograd implementations
+    for kept_edges in (None, torch.tensor([1, 4, 8], device=device)):
+        args = (f1.clone().requires_grad_(True), f2.clone().requires_grad_(True), coords, ii, jj, 3, kept_edges)
+        torch.library.opcheck(torch.ops.autoloop.corr_forward.default, args)
+        grad = torch.randn(1, 9, 7, 7, 3, 3, device=device).to(dtype)
+        torch.library.opcheck(torch.ops.autoloop.corr_backward.default, (grad, f1, f2, coords, ii, jj, 3, kept_edges))
+
+
+@needs_ext
+def test_half_kernel_rejects_half_coordinates():
+    fmap1, fmap2, coords, ii, jj = _problem("cpu", torch.float32)
+    with pytest.raises(RuntimeError, match="coords must have dtype Float"):
+        torch.ops.autoloop.corr_forward(fmap1.bfloat16(), fmap2.bfloat16(), coords.bfloat16(), ii, jj, 3)
+
+
+@needs_ext
+def test_fallbacks_log_once_and_half_types_do_not_fall_back(caplog):
+    from autoloop.ops import _backend
+
+    fmap1, fmap2, coords, ii, jj = _problem("cpu", torch.float32, P=9, E=5, seed=40)
+    _backend._warned.clear()
+    with caplog.at_level("WARNING", logger="autoloop.ops"):
+        for _ in range(3):  # patch side 9 exceeds the CPU half's limit: the reference, said once
+            out = corr(fmap1, fmap2, coords, ii, jj, 1)
+        torch.testing.assert_close(out, corr_reference(fmap1, fmap2, coords, ii, jj, 1))
+        small = _problem("cpu", torch.float32, seed=41)
+        for dtype in (torch.bfloat16, torch.float16, torch.float32):
+            corr(small[0].to(dtype), small[1].to(dtype), small[2], small[3], small[4], 3)
+    messages = [r.getMessage() for r in caplog.records if "corr uses the pure-PyTorch reference" in r.getMessage()]
+    assert messages == ["autoloop.ops.corr uses the pure-PyTorch reference (patch side 9 > 8 on CPU)"]

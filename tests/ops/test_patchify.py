@@ -92,7 +92,7 @@ def test_kernel_rejects_bad_shapes():
     fmap, coords = _inputs("cpu", torch.float32)
     with pytest.raises(ValueError, match="coords must be"):
         patchify(fmap, coords[..., :1], 1)
-    with pytest.raises(RuntimeError, match="same dtype"):
+    with pytest.raises(RuntimeError, match="coords must have dtype Float"):
         torch.ops.autoloop.patchify_forward(fmap, coords.double(), 1)
 
 
@@ -101,3 +101,39 @@ def test_fallback_without_extension(monkeypatch):
     fmap, coords = _inputs("cpu", torch.float64)
     monkeypatch.setattr(patchify_mod, "load_extension", lambda: None)
     torch.testing.assert_close(patchify(fmap, coords, 1), _grid_sample_patches(fmap, coords, 1))
+
+
+# ------------------------------------------------------------------ half precision
+UNIT_ROUNDOFF = {torch.bfloat16: 2.0**-8, torch.float16: 2.0**-11}
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+@pytest.mark.parametrize("radius", [0, 1])
+def test_half_kernel_within_one_rounding_of_float64(device, dtype, radius):
+    """bf16 / fp16 maps with float32 centres: forward and gradient within one rounding of the
+    float64 reference on the same inputs (the blend and the scatter sum in float32)."""
+    fmap64, coords64 = _inputs(device, torch.float64, C=16, M=20, seed=5)
+    fmap = fmap64.to(dtype).requires_grad_(True)
+    coords = coords64.float()
+    out = patchify(fmap, coords, radius)
+    ref_fmap = fmap.detach().double().requires_grad_(True)
+    ref = patchify_reference(ref_fmap, coords.double(), radius)
+    grad = torch.randn(ref.shape, dtype=torch.float64, device=device).to(dtype)
+    out.backward(grad)
+    ref.backward(grad.double())
+    for got, want in ((out.detach(), ref.detach()), (fmap.grad, ref_fmap.grad)):
+        assert got.dtype == dtype
+        err = (got.double() - want).abs()
+        assert bool((err <= UNIT_ROUNDOFF[dtype] * want.abs() + 1e-6 * want.abs().max()).all())
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_opcheck_half(device, dtype):
+    fmap, coords = _inputs(device, torch.float32)
+    fmap = fmap.to(dtype)
+    patchify(fmap, coords, 1)
+    torch.library.opcheck(torch.ops.autoloop.patchify_forward.default, (fmap.requires_grad_(True), coords, 1))
+    grad = torch.randn(2, 7, 5, 3, 3, device=device).to(dtype)
+    torch.library.opcheck(torch.ops.autoloop.patchify_backward.default, (grad, coords, 1, 9, 11))
