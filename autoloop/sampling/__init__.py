@@ -12,8 +12,8 @@ units), ``training_set`` (all of it together).
 
 from autoloop.sampling.clips import Clip, load_clip
 from autoloop.sampling.config import DPVO_TEST_SEQUENCES, AugmentConfig, DataError, SamplingConfig
-from autoloop.sampling.frame_graph import FrameGraph, frame_graph
+from autoloop.sampling.frame_graph import FrameGraph, load_frame_graph
 from autoloop.sampling.training_set import TrainingSequence, TrainingSet
 
 __all__ = ["AugmentConfig", "Clip", "DPVO_TEST_SEQUENCES", "DataError", "FrameGraph", "SamplingConfig",
-           "TrainingSequence", "TrainingSet", "frame_graph", "load_clip"]
+           "TrainingSequence", "TrainingSet", "load_clip", "load_frame_graph"]

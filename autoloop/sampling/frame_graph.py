@@ -39,7 +39,7 @@ from autoloop.data.tartanair import DEPTH_SCALE, TartanAirSequence
 from autoloop.sampling.config import DataError, SamplingConfig
 
 __all__ = ["GRAPH_VERSION", "CACHE_NAME", "MIN_DEPTH", "FrameGraph", "graph_inverse_depth", "pairwise_flow",
-           "frame_graph_key", "frame_graph"]
+           "frame_graph_key", "load_frame_graph"]
 
 #: bump when the computation changes (invalidates every cache)
 GRAPH_VERSION = 1
@@ -312,7 +312,7 @@ def compute_frame_graph(sequence: TartanAirSequence, config: SamplingConfig, key
     return FrameGraph.from_dense(dist * stride, settings["cutoff"], key)
 
 
-def frame_graph(sequence: TartanAirSequence, config: SamplingConfig, *, use_cache: bool = True) -> FrameGraph:
+def load_frame_graph(sequence: TartanAirSequence, config: SamplingConfig, *, use_cache: bool = True) -> FrameGraph:
     """The frame graph of ``sequence``, from its cache when the cache matches the data.
 
     The cache (``<sequence>/.autoloop_frame_graph.npz`` or under ``config.graph_cache_dir``) is

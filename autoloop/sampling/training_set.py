@@ -28,7 +28,7 @@ from autoloop.data.tartanair import DatasetError, TartanAirSequence
 from autoloop.loops.database import LoopDatabase, LoopDatabaseError, LoopPair
 from autoloop.sampling.clips import Clip, load_clip
 from autoloop.sampling.config import DataError, SamplingConfig
-from autoloop.sampling.frame_graph import FrameGraph, frame_graph
+from autoloop.sampling.frame_graph import FrameGraph, load_frame_graph
 from autoloop.sampling.sequences import find_training_sequences
 from autoloop.sampling.walk import loop_clip_frames, plain_clip_frames, randint
 
@@ -254,7 +254,7 @@ class TrainingSet:
         if distributed:  # each rank fills the caches of its share, then everyone reads them
             for k, s in enumerate(used):
                 if k % world_size == rank:
-                    frame_graph(s.sequence, config)
+                    load_frame_graph(s.sequence, config)
             dist.barrier()
         items = used
         if progress and rank == 0:
@@ -262,7 +262,7 @@ class TrainingSet:
 
             items = tqdm(used, desc="frame graphs", unit="seq")
         for s in items:
-            s.graph = frame_graph(s.sequence, config)
+            s.graph = load_frame_graph(s.sequence, config)
 
     # ------------------------------------------------------------------ use
     def fingerprint(self) -> str:

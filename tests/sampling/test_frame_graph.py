@@ -10,7 +10,7 @@ from sampling_helpers import matrix, sequence_folder
 
 from autoloop.data.tartanair import TartanAirSequence
 from autoloop.sampling import SamplingConfig
-from autoloop.sampling.frame_graph import CACHE_NAME, compute_frame_graph, frame_graph, pairwise_flow
+from autoloop.sampling.frame_graph import CACHE_NAME, compute_frame_graph, load_frame_graph, pairwise_flow
 
 
 def brute_force_distances(seq, stride, max_flow_grid, min_valid=0.7, frames=None):
@@ -105,13 +105,13 @@ def test_cache_is_written_reused_and_invalidated(scenes, tmp_path):
     shutil.copytree(sequence_folder(scenes, "street"), folder)
     cfg = SamplingConfig()
     seq = TartanAirSequence(folder)
-    graph = frame_graph(seq, cfg)
+    graph = load_frame_graph(seq, cfg)
     cache = folder / CACHE_NAME
     assert cache.is_file()
     with np.load(cache, allow_pickle=False) as data:  # a plain npz, no pickle
         assert int(data["num_frames"]) == len(seq)
     stamp = cache.stat().st_mtime_ns
-    again = frame_graph(TartanAirSequence(folder), cfg)
+    again = load_frame_graph(TartanAirSequence(folder), cfg)
     assert cache.stat().st_mtime_ns == stamp  # reused, not rewritten
     np.testing.assert_array_equal(again.distances, graph.distances)
     assert not list(folder.glob(".*.tmp"))  # the atomic write left no temporary file
@@ -121,19 +121,19 @@ def test_cache_is_written_reused_and_invalidated(scenes, tmp_path):
     depth = np.load(path)
     np.save(path, depth * 3.0)
     os.utime(path, ns=(stamp + 10**9, stamp + 10**9))
-    changed = frame_graph(TartanAirSequence(folder), cfg)
+    changed = load_frame_graph(TartanAirSequence(folder), cfg)
     assert cache.stat().st_mtime_ns != stamp
     assert changed.key != graph.key
     assert not np.array_equal(changed.row(3)[1], graph.row(3)[1]) or len(changed.row(3)[1]) != len(graph.row(3)[1])
 
     # a corrupt cache is recomputed, not trusted
     cache.write_bytes(b"not an npz")
-    rebuilt = frame_graph(TartanAirSequence(folder), cfg)
+    rebuilt = load_frame_graph(TartanAirSequence(folder), cfg)
     np.testing.assert_array_equal(rebuilt.distances, changed.distances)
 
 
 def test_graph_cache_dir_for_read_only_data(scenes, tmp_path):
     cfg = SamplingConfig(graph_cache_dir=tmp_path / "cache")
     seq = TartanAirSequence(sequence_folder(scenes, "room"))
-    frame_graph(seq, cfg)
+    load_frame_graph(seq, cfg)
     assert len(list((tmp_path / "cache").glob("*" + CACHE_NAME))) == 1
