@@ -8,9 +8,12 @@ folder itself, keyed by image name and independent of the reader's timestamps, c
 and ground-truth parsing:
 
 * ``<depth_folder>/<image stem>.npy``: z-depth (m) of the undistorted image (the reader crops it);
-* ``<depth_folder>/camera_to_world.txt``: ``<image stem> tx ty tz qx qy qz qw`` per image, the
-  renderer's camera pose (camera axes, any world frame);
-* ``<depth_folder>/intrinsics.txt``: ``fx fy cx cy`` of the undistorted image before the crop.
+* ``<depth_folder>/oracle_camera_to_world.txt``: ``<image stem> tx ty tz qx qy qz qw`` per image,
+  the renderer's camera pose (camera axes, any world frame);
+* ``<depth_folder>/oracle_intrinsics.txt``: ``fx fy cx cy`` of the undistorted image before the crop.
+
+(In the TartanAir layout, whose depth is ``depth_left/``, both files sit in the sequence folder.)
+:func:`write_oracle_truth` writes them.
 
 Then a near-zero ATE needs the reader's frame timestamps, ground-truth timestamps, ground-truth
 frame and calibration to agree with the renderer. Without those two files the oracle falls back to
@@ -26,10 +29,39 @@ import numpy as np
 
 from autoloop.data.trajectory_io import DatasetError
 
-__all__ = ["OracleTruth", "oracle_truth", "oracle_for_sequence", "read_stem_poses"]
+__all__ = ["OracleTruth", "oracle_truth", "oracle_for_sequence", "true_camera_oracle_class", "read_stem_poses", "write_oracle_truth",
+           "truth_folder", "POSES_FILE", "INTRINSICS_FILE"]
 
-POSES_FILE = "camera_to_world.txt"
-INTRINSICS_FILE = "intrinsics.txt"
+POSES_FILE = "oracle_camera_to_world.txt"
+INTRINSICS_FILE = "oracle_intrinsics.txt"
+
+
+def truth_folder(sequence_folder: Path, depth_folder: str) -> Path:
+    """Where the renderer's truth lives: the depth side folder, else the sequence folder (TartanAir layout)."""
+    side = Path(sequence_folder) / depth_folder
+    return side if side.is_dir() else Path(sequence_folder)
+
+
+def write_oracle_truth(folder: Path, image_stems: list[str], camera_to_world: np.ndarray,
+                       intrinsics) -> tuple[Path, Path]:
+    """Write the renderer's truth for :func:`oracle_truth` (the generator's side of the contract).
+
+    Args:
+        folder: the depth side folder of a generated sequence (or the sequence folder).
+        image_stems: ``(N,)`` image file names without extension, in rendering order.
+        camera_to_world: ``(N, 7)`` rendered camera poses ``[t, q_xyzw]`` (camera axes).
+        intrinsics: ``(fx, fy, cx, cy)`` of the undistorted image the depth belongs to, before any crop.
+    """
+    from autoloop.utils.io import atomic_write_text
+
+    rows = np.asarray(camera_to_world, dtype=np.float64).reshape(-1, 7)
+    if len(image_stems) != len(rows):
+        raise ValueError(f"write_oracle_truth: {len(image_stems)} image names for {len(rows)} poses")
+    poses = atomic_write_text(Path(folder) / POSES_FILE, "# image_stem tx ty tz qx qy qz qw (renderer camera_to_world)\n"
+                              + "".join(f"{stem} " + " ".join(f"{v:.17g}" for v in row) + "\n"
+                                        for stem, row in zip(image_stems, rows)))
+    intr = atomic_write_text(Path(folder) / INTRINSICS_FILE, " ".join(f"{float(v):.17g}" for v in intrinsics) + "\n")
+    return poses, intr
 
 
 class OracleTruth:
@@ -85,7 +117,7 @@ def oracle_truth(seq, indices: list[int], max_diff: float) -> OracleTruth:
     depths = np.stack([seq.depth(i) for i in indices]).astype(np.float32)
     frames = seq.frames(1)
     names = [frames[i][1].stem for i in indices]
-    folder = Path(seq.path) / seq.config.depth_folder
+    folder = truth_folder(seq.path, seq.config.depth_folder)
     poses_file, intr_file = folder / POSES_FILE, folder / INTRINSICS_FILE
     if poses_file.is_file() and intr_file.is_file():
         poses = read_stem_poses(poses_file)
@@ -93,7 +125,7 @@ def oracle_truth(seq, indices: list[int], max_diff: float) -> OracleTruth:
         if missing:
             raise DatasetError(f"{poses_file}: no pose for image {missing[0]} ({len(missing)} missing)")
         rows = np.stack([poses[n] for n in names])
-        values = [float(v) for v in intr_file.read_text().split()]
+        values = [float(v) for v in intr_file.read_text().split() if not v.startswith("#")]
         if len(values) != 4:
             raise DatasetError(f"{intr_file}: expected 'fx fy cx cy', got {len(values)} numbers")
         top, left = seq.preprocessor.crop[0], seq.preprocessor.crop[2]
@@ -108,14 +140,33 @@ def oracle_truth(seq, indices: list[int], max_diff: float) -> OracleTruth:
     return OracleTruth(depths, rows, np.asarray(seq.intrinsics, dtype=np.float64), source="reader ground truth")
 
 
+def true_camera_oracle_class():
+    """``OracleUpdate`` whose geometry is the *true* camera's, whatever the VO believes.
+
+    The inference oracle reprojects with the intrinsics the VO runs with, so a wrong calibration
+    would stay invisible (the oracle would agree with it). Here every patch pixel is back-projected
+    and reprojected with the renderer's intrinsics (``/ 4`` at the 1/4 feature resolution, DPVO's
+    convention): the targets are where the pixel truly moves in the images, and a VO running with
+    a wrong calibration cannot explain them.
+    """
+    from autoloop.inference import OracleUpdate
+
+    class TrueCameraOracle(OracleUpdate):
+        def true_targets(self, inputs):
+            quarter = (self.intrinsics / 4.0).to(device=inputs.intrinsics.device, dtype=inputs.intrinsics.dtype)
+            return super().true_targets(inputs._replace(intrinsics=quarter))
+
+    return TrueCameraOracle
+
+
 def oracle_for_sequence(seq, indices: list[int], max_diff: float):
-    """An ``autoloop.inference.OracleUpdate`` for the frames ``indices`` of ``seq``."""
+    """The oracle update (true camera, see :func:`true_camera_oracle_class`) for the frames ``indices`` of ``seq``."""
     import torch
 
     from autoloop.geometry import SE3
-    from autoloop.inference import OracleUpdate
 
     truth = oracle_truth(seq, indices, max_diff)
-    return OracleUpdate(depths=torch.from_numpy(truth.depths),
-                        camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),
-                        intrinsics=torch.as_tensor(truth.intrinsics, dtype=torch.float32))
+    oracle_cls = true_camera_oracle_class()
+    return oracle_cls(depths=torch.from_numpy(truth.depths),
+                      camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),
+                      intrinsics=torch.as_tensor(truth.intrinsics, dtype=torch.float32))
