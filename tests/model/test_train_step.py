@@ -1,12 +1,16 @@
 """A CPU training step end to end: with and without the extension, and the train-step bench.
 
-The extension-free run happens in a subprocess with ``AUTOLOOP_DISABLE_EXT=1`` (the switch is
-read once per process); both runs use the same seeds and weights and must agree.
+The step itself is ``train_step_helper.training_step``: run here (with the extension) and in a
+subprocess with ``AUTOLOOP_DISABLE_EXT=1`` (the switch is read once per process). Both use the
+same seeds and weights. In float64 the kernels and their references compute the same function,
+so every output and the gradient of EVERY parameter (biases included) must agree to ~1e-9; in
+float32 rounding, amplified by the recurrent BA over the iterations, allows more.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import subprocess
 import sys
@@ -16,47 +20,15 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[2]
-
-# Runs one training step and saves what it produced; executed in-process and in a subprocess.
-STEP_SCRIPT = r'''
-import sys, torch
-from autoloop.data.tartanair import TartanAirSequence
-from autoloop.model.network import AutoLoopNet
-from autoloop.ops._backend import backend_info
-
-def training_step(sequence, out_path, dtype):
-    seq = TartanAirSequence(sequence)
-    images = torch.stack([torch.from_numpy(seq.load_image(i)).permute(2, 0, 1) for i in range(len(seq))])[None]
-    disps = (1.0 / torch.stack([torch.from_numpy(seq.load_depth(i)) for i in range(len(seq))]))[None]
-    poses = seq.camera_to_world.inv().data[None]
-    intrinsics = seq.intrinsics_tensor().expand(1, len(seq), 4).clone()
-    images, disps, poses, intrinsics = (t.to(dtype) for t in (images, disps, poses, intrinsics))
-    torch.manual_seed(0)
-    net = AutoLoopNet().to(dtype)
-    g = torch.Generator().manual_seed(11)
-    outputs = net(images, poses, disps, intrinsics, iterations=6, patches_per_image=8, initial_frames=4,
-                  removal_probability=0.5, generator=g)
-    loss = 0.0
-    for out in outputs:
-        err = (out.coords - out.coords_gt).norm(dim=-1).flatten(2).min(dim=-1).values
-        loss = loss + 0.1 * err[out.valid > 0.5].mean()
-    loss.backward()
-    torch.save({
-        "extension_loaded": backend_info()["extension_loaded"],
-        "loss": loss.detach(),
-        "coords": [o.coords.detach() for o in outputs],
-        "poses": [o.poses.data.detach() for o in outputs],
-        "edges": [torch.stack([o.edges_ii, o.edges_jj]) for o in outputs],
-        "grads": {k: p.grad for k, p in net.named_parameters()},
-    }, out_path)
-
-if __name__ == "__main__":
-    for dtype in sys.argv[3].split(","):
-        training_step(sys.argv[1], f"{sys.argv[2]}_{dtype}.pt", getattr(torch, dtype))
-'''
-
-
+HELPER = Path(__file__).with_name("train_step_helper.py")
 DTYPES = ("float64", "float32")
+
+
+def _helper():
+    spec = importlib.util.spec_from_file_location("train_step_helper", HELPER)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope="module")
@@ -71,32 +43,31 @@ def both_paths(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("train_step")
     # one rendered clip read by both processes
     sequence = generate(tmp / "data", SyntheticConfig(frames=6, width=96, height=64, seed=5))[0]
-    namespace: dict = {}
-    exec(compile(STEP_SCRIPT, "step.py", "exec"), namespace)
+    helper = _helper()
     for dtype in DTYPES:
-        namespace["training_step"](sequence, tmp / f"here_{dtype}.pt", getattr(torch, dtype))
-    script = tmp / "step.py"
-    script.write_text(STEP_SCRIPT)
+        helper.training_step(sequence, tmp / f"here_{dtype}.pt", getattr(torch, dtype))
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                AUTOLOOP_DISABLE_EXT="1")
-    done = subprocess.run([sys.executable, str(script), str(sequence), str(tmp / "ref"), ",".join(DTYPES)],
+    done = subprocess.run([sys.executable, str(HELPER), str(sequence), str(tmp / "ref"), ",".join(DTYPES)],
                           env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     load = lambda name: torch.load(tmp / name, weights_only=True)  # noqa: E731
     return {dtype: (load(f"here_{dtype}.pt"), load(f"ref_{dtype}.pt")) for dtype in DTYPES}
 
 
-@pytest.mark.parametrize("dtype,tol,grad_tol", [
-    # float64: the two paths compute the same function; float32: rounding (amplified by the
-    # recurrent BA over the iterations) is ~1e-5 relative in the coordinates, ~1e-3 in gradients
-    ("float64", 1e-4, 1e-6),
-    ("float32", 1e-3, 2e-2),
+@pytest.mark.parametrize("dtype,tol,grad_rel,grad_abs", [
+    # float64, measured here: loss 7e-15, coords 9e-14, poses 9e-15; gradients 2e-13 relative,
+    # and 9e-18 of the whole gradient's norm on the 12 biases whose true gradient is 0
+    ("float64", 1e-11, 1e-10, 1e-14),
+    # float32: rounding amplified by the recurrent BA; measured coords 2e-5, poses 1.4e-6,
+    # gradients 6.4e-5 relative, 3.5e-9 of the gradient norm on the zero-gradient biases
+    ("float32", 1e-4, 1e-3, 1e-6),
 ])
-def test_step_with_and_without_extension_agree(both_paths, dtype, tol, grad_tol):
+def test_step_with_and_without_extension_agree(both_paths, dtype, tol, grad_rel, grad_abs):
     with_ext, without = both_paths[dtype]
     assert with_ext["extension_loaded"] and not without["extension_loaded"]
     assert torch.isfinite(with_ext["loss"])
-    torch.testing.assert_close(with_ext["loss"], without["loss"], rtol=tol, atol=tol)
+    torch.testing.assert_close(with_ext["loss"], without["loss"], rtol=0, atol=tol)
     assert len(with_ext["coords"]) == len(without["coords"]) == 6
     for a, b in zip(with_ext["edges"], without["edges"]):
         assert torch.equal(a, b)  # the same random graph (same generator draws)
@@ -104,12 +75,17 @@ def test_step_with_and_without_extension_agree(both_paths, dtype, tol, grad_tol)
         torch.testing.assert_close(a, b, rtol=0, atol=tol)
     for a, b in zip(with_ext["poses"], without["poses"]):
         torch.testing.assert_close(a, b, rtol=0, atol=tol)
-    for key, grad in with_ext["grads"].items():
-        ref = without["grads"][key]
+    grads, refs = with_ext["grads"], without["grads"]
+    assert set(grads) == set(refs) and len(grads) == 94
+    # every parameter, biases included. Some biases have an exactly-zero true gradient (a bias
+    # before an instance norm): there both sides must be ~0 on the scale of the whole gradient
+    scale = float(torch.sqrt(sum(r.double().pow(2).sum() for r in refs.values())))
+    assert scale > 0
+    for key, grad in grads.items():
+        ref = refs[key]
         assert grad is not None and ref is not None, key
-        if ref.dim() < 2:
-            continue  # biases: several have an exactly-zero true gradient (before instance norm)
-        assert float((grad - ref).norm()) <= grad_tol * float(ref.norm()), key
+        err = float((grad - ref).double().norm())
+        assert err <= grad_rel * float(ref.double().norm()) + grad_abs * scale, (key, err, float(ref.norm()))
 
 
 # ------------------------------------------------------------------ the train-step bench
