@@ -7,6 +7,7 @@ upstream DPVO exactly, so that an upstream state dict loads with strict key chec
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
@@ -15,6 +16,7 @@ __all__ = [
     "ResidualBlock",
     "SoftAgg",
     "clip_gradient",
+    "fused_linear",
     "group_inverse",
     "make_norm",
     "scatter_softmax",
@@ -111,7 +113,22 @@ class GatedResidual(nn.Module):
         self.res = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.gate(x) * self.res(x)
+        # gate.0 and res.0 read the same x: one (D -> 2D) product instead of two
+        gate_in, res_in = fused_linear(x, self.gate[0], self.res[0])
+        return x + torch.sigmoid(gate_in) * self.res[2](torch.relu(res_in))
+
+
+def fused_linear(x: torch.Tensor, *layers: nn.Linear) -> tuple[torch.Tensor, ...]:
+    """``tuple(layer(x) for layer in layers)`` as one matrix product over the stacked weights.
+
+    Layers that read the same input are batched so the CPU runs one wider product (better
+    blocking, one pass over ``x``) instead of several; the parameters stay separate modules
+    (names unchanged for the state dict), the results agree with the separate calls to
+    float round-off.
+    """
+    weight = torch.cat([layer.weight for layer in layers], dim=0)
+    bias = torch.cat([layer.bias for layer in layers], dim=0)
+    return torch.split(F.linear(x, weight, bias), [layer.out_features for layer in layers], dim=-1)
 
 
 def group_inverse(*keys: torch.Tensor) -> tuple[torch.Tensor, int]:
@@ -179,6 +196,7 @@ class SoftAgg(nn.Module):
         """
         if num_groups is None:
             num_groups = int(group.max().item()) + 1 if group.numel() else 0
-        weights = scatter_softmax(self.g(x), group, num_groups)
-        pooled = x.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, self.f(x) * weights)
+        values, scores = fused_linear(x, self.f, self.g)  # f and g read the same x
+        weights = scatter_softmax(scores, group, num_groups)
+        pooled = x.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, values * weights)
         return self.h(pooled)[:, group]

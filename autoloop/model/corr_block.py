@@ -9,7 +9,12 @@ import torch.nn.functional as F
 
 from autoloop.ops.corr import corr
 
-__all__ = ["CorrBlock", "feature_pyramid"]
+__all__ = ["CorrBlock", "feature_pyramid", "to_channels_last"]
+
+
+def to_channels_last(x: torch.Tensor) -> torch.Tensor:
+    """(B, N, C, H, W) with (B, N, H, W, C) storage (a differentiable copy; a view if already so)."""
+    return x.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
 
 
 def feature_pyramid(fmap: torch.Tensor, levels: Sequence[int]) -> list[torch.Tensor]:
@@ -59,7 +64,10 @@ class CorrBlock:
         self.radius = radius
         self.dropout = dropout
         self.levels = tuple(levels)
-        self.pyramid = feature_pyramid(fmap, self.levels)
+        # stored channels-last ((B, N, H, W, C) memory, same (B, N, C, H, W) shape) once per
+        # clip: the kernels read taps as contiguous C-vectors and would otherwise transpose
+        # every level on every call, forward and backward
+        self.pyramid = [to_channels_last(level) for level in feature_pyramid(fmap, self.levels)]
 
     def __call__(
         self,

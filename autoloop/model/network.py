@@ -31,6 +31,8 @@ from autoloop.model.corr_block import CorrBlock
 from autoloop.model.dpvo_net import DPVONet
 from autoloop.model.encoder import normalize_images
 from autoloop.model.outputs import IterationOutput
+from autoloop.model.precision import PRECISIONS, autocast_context
+from autoloop.model.update import EdgeIndex
 
 __all__ = ["AutoLoopNet", "ClipState"]
 
@@ -52,6 +54,10 @@ class ClipState:
         net: (B, E, D) hidden state of each edge.
         structure_only: poses held at the truth.
         generator: source of the clip's randomness (None: the global generator).
+        n_active: frames in the graph (``max(ii) + 1``), kept here so no step reads it back
+            from the device.
+        edge_index: the update operator's bookkeeping of (ii, jj, kk) (neighbours, groups);
+            None after a graph change, rebuilt once by the next step.
     """
 
     corr_fn: CorrBlock
@@ -69,6 +75,8 @@ class ClipState:
     net: torch.Tensor
     structure_only: bool = False
     generator: torch.Generator | None = field(default=None, repr=False)
+    n_active: int | None = None
+    edge_index: EdgeIndex | None = field(default=None, repr=False)
 
     @property
     def num_frames(self) -> int:
@@ -78,7 +86,15 @@ class ClipState:
     @property
     def active_frames(self) -> int:
         """n, the number of frames in the graph (``max(ii) + 1``)."""
-        return int(self.ii.max()) + 1
+        if self.n_active is None:
+            self.n_active = int(self.ii.max()) + 1
+        return self.n_active
+
+    def edges(self) -> EdgeIndex:
+        """The update operator's bookkeeping of the current edges (built once per graph change)."""
+        if self.edge_index is None:
+            self.edge_index = EdgeIndex.build(self.ii, self.jj, self.kk)
+        return self.edge_index
 
 
 class AutoLoopNet(DPVONet):
@@ -88,11 +104,20 @@ class AutoLoopNet(DPVONet):
         patch_size: P (3).
         dim: hidden size D (384).
         ba_step: settings of each of the two BA calls per iteration (DPVO's by default).
+        precision: autocast of the encoders and the update operator (``autoloop.model.
+            precision``): ``"fp32"`` (default: no autocast), ``"bf16"``, ``"fp16"`` or
+            ``"auto"`` (bf16 only on CPUs with native bf16, fp16 on CUDA). Features leave the
+            encoders as float32 and the update's outputs are float32, so patches, poses and
+            BA never run in reduced precision.
     """
 
-    def __init__(self, patch_size: int = 3, dim: int = 384, ba_step: TrainingBA | None = None):
+    def __init__(self, patch_size: int = 3, dim: int = 384, ba_step: TrainingBA | None = None,
+                 precision: str = "fp32"):
         super().__init__(patch_size, dim)
         self.ba_step = ba_step if ba_step is not None else TrainingBA()
+        if precision not in PRECISIONS:
+            raise ValueError(f"AutoLoopNet: precision must be one of {PRECISIONS}, got {precision!r}")
+        self.precision = precision
 
     # ----------------------------------------------------------------- public forward
     def forward(self, images, poses, disps, intrinsics, **options) -> list[IterationOutput]:
@@ -170,12 +195,16 @@ class AutoLoopNet(DPVONet):
         """Encode the clip, extract patches and build the initial graph (arguments as :meth:`iterate`)."""
         poses_gt = _check_clip(images, poses, disps, intrinsics)
         images = normalize_images(images)
-        out = self.patchify(
-            images, patches_per_image, disps=disps[:, :, 1::4, 1::4].to(images.dtype),
-            strategy=centroid_strategy, generator=generator,
-        )
+        with autocast_context(self.precision, images.device):
+            fmap, imap = self.patchify.encode(images)
+        fmap, imap = fmap.to(images.dtype), imap.to(images.dtype)  # features leave autocast as float32
+        h, w = fmap.shape[-2:]
+        centroids = self.patchify.select_centroids(images, (h, w), patches_per_image, centroid_strategy, generator)
+        gmap, imap_patches, patches, _ = self.patchify.extract(
+            fmap, imap, centroids, disps[:, :, 1::4, 1::4].to(images.dtype))
+        index = torch.arange(images.shape[1], device=images.device).repeat_interleave(patches_per_image)
         return self.init_state(
-            out.fmap, out.gmap, out.imap, out.patches, out.index, poses_gt, intrinsics / 4.0,
+            fmap, gmap, imap_patches, patches, index, poses_gt, intrinsics / 4.0,
             frames=initial_frames, structure_only=structure_only, generator=generator,
             corr_dropout=corr_dropout,
         )
@@ -235,6 +264,7 @@ class AutoLoopNet(DPVONet):
             net=torch.zeros((B, ii.shape[0], self.DIM), device=device, dtype=dtype),
             structure_only=structure_only,
             generator=generator,
+            n_active=frames,
         )
 
     def grow(self, state: ClipState, removal_probability: float = 0.1, removal_offset: int = 4) -> None:
@@ -266,6 +296,8 @@ class AutoLoopNet(DPVONet):
             keep = (state.ii != n - removal_offset) & (state.jj != n - removal_offset)
             state.ii, state.jj, state.kk = state.ii[keep], state.jj[keep], state.kk[keep]
             state.net = state.net[:, keep]
+        state.n_active = n + 1  # frame n has edges (its self-edges are never removed: n - 4 != n)
+        state.edge_index = None  # the graph changed: rebuilt once by the next step
 
         recent = (index == n - 1) | (index == n - 2)
         median = state.patches[:, recent, 2].reshape(B, -1).median(dim=1).values  # lower median
@@ -287,7 +319,10 @@ class AutoLoopNet(DPVONet):
 
         coords, _ = reproject(state.poses, state.patches, state.intrinsics, ii, jj, kk)
         corr = state.corr_fn(kk, jj, coords.permute(0, 1, 4, 2, 3), state.generator)
-        state.net, delta, weight = self.update(state.net, state.imap[:, kk], corr, ii, jj, kk)
+        with autocast_context(self.precision, state.net.device):
+            net, delta, weight = self.update(state.net, state.imap[:, kk], corr, ii, jj, kk, edges=state.edges())
+        dtype = state.net.dtype  # the carried state and BA's inputs stay float32
+        state.net, delta, weight = net.to(dtype), delta.to(dtype), weight.to(dtype)
         targets = coords[:, :, centre, centre] + delta
 
         for _ in range(2):

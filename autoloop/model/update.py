@@ -9,13 +9,44 @@ reads out a 2-D flow correction and a 2-D confidence.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
-from autoloop.model.blocks import GatedResidual, GradientClip, SoftAgg, group_inverse
+from autoloop.model.blocks import GatedResidual, GradientClip, SoftAgg, clip_gradient, fused_linear, group_inverse
 from autoloop.ops.neighbors import neighbors
 
-__all__ = ["Update"]
+__all__ = ["Update", "EdgeIndex"]
+
+
+class EdgeIndex(NamedTuple):
+    """The graph bookkeeping of one edge set: compute once per graph change, reuse per step.
+
+    Attributes:
+        prev_edge, next_edge: (E,) int64 neighbouring edge of the same patch by target frame
+            (``autoloop.ops.neighbors``), −1 where there is none.
+        has_prev, has_next: (E,) bool.
+        patch_group: (E,) dense id of each edge's patch; n_patch_groups: their count.
+        pair_group: (E,) dense id of each edge's (ii, jj) frame pair; n_pair_groups: count.
+    """
+
+    prev_edge: torch.Tensor
+    next_edge: torch.Tensor
+    has_prev: torch.Tensor
+    has_next: torch.Tensor
+    patch_group: torch.Tensor
+    n_patch_groups: int
+    pair_group: torch.Tensor
+    n_pair_groups: int
+
+    @classmethod
+    def build(cls, ii: torch.Tensor, jj: torch.Tensor, kk: torch.Tensor) -> "EdgeIndex":
+        """From the (E,) source frame, target frame and patch of every edge."""
+        prev_edge, next_edge = neighbors(kk, jj)
+        patch_group, n_patch = group_inverse(kk)
+        pair_group, n_pair = group_inverse(ii, jj)
+        return cls(prev_edge, next_edge, prev_edge >= 0, next_edge >= 0, patch_group, n_patch, pair_group, n_pair)
 
 #: LayerNorm epsilon of every normalisation in the operator (upstream's value).
 LAYER_NORM_EPS = 1e-3
@@ -66,6 +97,7 @@ class Update(nn.Module):
         ii: torch.Tensor,
         jj: torch.Tensor,
         kk: torch.Tensor,
+        edges: EdgeIndex | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One update step.
 
@@ -76,6 +108,8 @@ class Update(nn.Module):
             ii: (E,) source frame of each edge's patch.
             jj: (E,) target frame.
             kk: (E,) patch id.
+            edges: :meth:`EdgeIndex.build` of ``(ii, jj, kk)`` when the caller keeps it
+                between steps (computed here when omitted).
 
         Returns:
             ``(net, delta, weight)``: the new hidden state (B, E, D), the flow correction
@@ -83,19 +117,23 @@ class Update(nn.Module):
         """
         if corr.shape[-1] != self.corr_dim:
             raise ValueError(f"Update: corr must have {self.corr_dim} features, got {tuple(corr.shape)}")
+        if edges is None:
+            edges = EdgeIndex.build(ii, jj, kk)
         net = self.norm(net + inp + self.corr(corr))
 
-        prev_edge, next_edge = neighbors(kk, jj)
-        has_prev = (prev_edge >= 0).to(net.dtype).view(1, -1, 1)
-        has_next = (next_edge >= 0).to(net.dtype).view(1, -1, 1)
+        has_prev = edges.has_prev.to(net.dtype).view(1, -1, 1)
+        has_next = edges.has_next.to(net.dtype).view(1, -1, 1)
         # the mask multiplies the gathered INPUT: an edge without a neighbour still gets c(0)
-        net = net + self.c1(has_prev * net[:, prev_edge])
-        net = net + self.c2(has_next * net[:, next_edge])
+        net = net + self.c1(has_prev * net.index_select(1, edges.prev_edge.clamp(min=0)))
+        net = net + self.c2(has_next * net.index_select(1, edges.next_edge.clamp(min=0)))
 
-        patch_group, n_patch_groups = group_inverse(kk)
-        net = net + self.agg_kk(net, patch_group, n_patch_groups)
-        pair_group, n_pair_groups = group_inverse(ii, jj)
-        net = net + self.agg_ij(net, pair_group, n_pair_groups)
+        net = net + self.agg_kk(net, edges.patch_group, edges.n_patch_groups)
+        net = net + self.agg_ij(net, edges.pair_group, edges.n_pair_groups)
 
         net = self.gru(net)
-        return net, self.d(net), self.w(net)
+        return (net, *self.heads(net))
+
+    def heads(self, net: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(self.d(net), self.w(net))`` with the two 384 -> 2 products batched into one."""
+        delta, logits = fused_linear(torch.relu(net), self.d[1], self.w[1])
+        return clip_gradient(delta, self.d[2].bound), torch.sigmoid(clip_gradient(logits, self.w[2].bound))

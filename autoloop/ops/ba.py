@@ -189,8 +189,8 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
 
     m = patch_ids.shape[0]
     wjz = weights * jac_z  # (E, 2)
-    c_diag = torch.zeros(m, dtype=dtype, device=poses.device).index_add(0, patch_of_edge, (wjz * jac_z).sum(-1))
-    w_vec = torch.zeros(m, dtype=dtype, device=poses.device).index_add(0, patch_of_edge, (wjz * residual).sum(-1))
+    c_diag = _scatter_sum(m, patch_of_edge, (wjz * jac_z).sum(-1))
+    w_vec = _scatter_sum(m, patch_of_edge, (wjz * residual).sum(-1))
     q_inv = 1.0 / (c_diag + lmbda)
 
     if structure_only:
@@ -205,22 +205,23 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
     jac_j = jac_j * free_j[:, None, None].to(dtype)
     wji, wjj = weights[:, :, None] * jac_i, weights[:, :, None] * jac_j  # (E, 2, 6)
 
-    blocks = torch.zeros(n * n, 6, 6, dtype=dtype, device=poses.device)
-    for (a, wa), (b, jb) in (
-        ((local_i, wji), (local_i, jac_i)), ((local_i, wji), (local_j, jac_j)),
-        ((local_j, wjj), (local_i, jac_i)), ((local_j, wjj), (local_j, jac_j)),
-    ):
-        blocks = blocks.index_add(0, a * n + b, wa.transpose(1, 2) @ jb)
-    b_mat = blocks.view(n, n, 6, 6).permute(0, 2, 1, 3).reshape(6 * n, 6 * n)
+    # the four 6x6 blocks [ii, ij; ji, jj] of every edge from one (12 x 12) product, summed
+    # into the (n, n) pose-block grid in one pass
+    jac_ij = torch.cat([jac_i, jac_j], dim=-1)  # (E, 2, 12)
+    pair_blocks = ((weights[:, :, None] * jac_ij).transpose(1, 2) @ jac_ij).view(-1, 2, 6, 2, 6)
+    pair_blocks = pair_blocks.permute(0, 1, 3, 2, 4)  # (E, 2, 2, 6, 6): (ii, ij), (ji, jj)
+    block_of = torch.stack([local_i * n + local_i, local_i * n + local_j,
+                            local_j * n + local_i, local_j * n + local_j], dim=1)  # (E, 4)
+    blocks = _scatter_sum(n * n, block_of.reshape(-1), pair_blocks.reshape(-1, 36)).view(n, n, 6, 6)
+    b_mat = blocks.permute(0, 2, 1, 3).reshape(6 * n, 6 * n)
 
-    coupling = torch.zeros(n * m, 6, dtype=dtype, device=poses.device)
-    coupling = coupling.index_add(0, local_i * m + patch_of_edge, (wji * jac_z[:, :, None]).sum(1))
-    coupling = coupling.index_add(0, local_j * m + patch_of_edge, (wjj * jac_z[:, :, None]).sum(1))
+    coupling = _scatter_sum(n * m, torch.cat([local_i * m + patch_of_edge, local_j * m + patch_of_edge]),
+                            torch.cat([(wji * jac_z[:, :, None]).sum(1), (wjj * jac_z[:, :, None]).sum(1)]))
     e_mat = coupling.view(n, m, 6).permute(0, 2, 1).reshape(6 * n, m)
 
-    v_vec = torch.zeros(n, 6, dtype=dtype, device=poses.device)
-    v_vec = v_vec.index_add(0, local_i, (wji * residual[:, :, None]).sum(1))
-    v_vec = v_vec.index_add(0, local_j, (wjj * residual[:, :, None]).sum(1)).reshape(6 * n)
+    v_vec = _scatter_sum(n, torch.cat([local_i, local_j]),
+                         torch.cat([(wji * residual[:, :, None]).sum(1), (wjj * residual[:, :, None]).sum(1)]))
+    v_vec = v_vec.reshape(6 * n)
 
     e_q = e_mat * q_inv
     schur = b_mat - e_q @ e_mat.T
@@ -237,6 +238,21 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
     moved = SE3.exp(delta_x.view(n, 6)) * SE3(poses[t0:t1])
     poses = torch.cat([poses[:t0], moved.data, poses[t1:]], dim=0)
     return poses, _update_depths(patches, patch_ids, delta_z, depth_update)
+
+
+def _scatter_sum(rows: int, index: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``out[index[e]] += values[e]`` for (E,) or (E, C) values -> (rows,) or (rows, C).
+
+    Done as ONE flat 1-D ``index_add`` (index ``index·C + c``): PyTorch's CPU ``index_add``
+    over rows of a multi-dimensional tensor goes through a contended ``scatter_add`` that is
+    ~1000x slower when many edges hit few rows (the pose blocks), while the flat form adds the
+    same values in the same order (bit-identical results).
+    """
+    if values.dim() == 1:
+        return values.new_zeros(rows).index_add(0, index, values)
+    width = values.shape[1]
+    flat = (index[:, None] * width + torch.arange(width, device=index.device)).reshape(-1)
+    return values.new_zeros(rows * width).index_add(0, flat, values.reshape(-1)).view(rows, width)
 
 
 def _update_depths(patches: torch.Tensor, patch_ids: torch.Tensor, delta_z: torch.Tensor, rule: str) -> torch.Tensor:
