@@ -112,6 +112,10 @@ def ate(estimate, reference, max_diff: float = 0.01, align: bool = True, correct
                                 f"pose within {max_diff} (timestamps of estimate and ground truth disagree)")
     if est.num_poses < 3:
         raise EvaluationFailure(f"only {est.num_poses} poses associated (need >= 3 for the alignment)")
+    spread = float(np.ptp(est.positions_xyz, axis=0).max())
+    if (align or correct_scale) and spread < 1e-9:
+        raise EvaluationFailure(f"the estimated trajectory does not move (all {est.num_poses} associated positions "
+                                f"within {spread:.1e}): VO produced no motion, nothing to align")
     est = copy.deepcopy(est)
     scale = 1.0
     if align or correct_scale:

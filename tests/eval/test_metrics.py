@@ -138,5 +138,8 @@ def test_failures_are_reported():
         ate(to_evo_trajectory(stamps, bad), to_evo_trajectory(stamps, gt))
     with pytest.raises(EvaluationFailure, match="no timestamps in common"):
         ate(to_evo_trajectory(stamps + 1000, gt), to_evo_trajectory(stamps, gt))
+    still = np.tile(gt[:1], (50, 1))
+    with pytest.raises(EvaluationFailure, match="does not move"):
+        ate(to_evo_trajectory(stamps, still), to_evo_trajectory(stamps, gt))
     with pytest.raises(EvaluationFailure, match="only 40 of 50"):
         ate(to_evo_trajectory(stamps, gt), to_evo_trajectory(stamps[:40], gt[:40]), require_all=True)

@@ -8,8 +8,12 @@ with the renderer. Each layout also gets a deliberately wrong variant that must 
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
+import subprocess
+import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +100,21 @@ def test_oracle_gives_near_zero_ate(layouts, layout, tmp_path):
     assert trial.ate_stats["num_matched"] == trial.frames  # every estimated pose found its ground truth
     assert trial.ate < 0.005 * extent, (layout, trial.ate, extent)
     assert (tmp_path / "run" / "results.md").is_file() and (tmp_path / "run" / seq.plot).is_file()
+    # the recorded ATE is what evo's command line prints for the files the run wrote
+    assert _evo_cli(tmp_path / "run", seq.evo_command) == pytest.approx(trial.ate, rel=1e-9)
     layouts[layout] = layouts[layout] + (tmp_path / "run",)
+
+
+def _evo_cli(run_dir: Path, command: str) -> float:
+    """Run the run's own ``evo_ape ...`` command (in the run folder) and read its RMSE."""
+    evo_ape = Path(sys.executable).with_name("evo_ape")
+    assert evo_ape.is_file(), f"evo_ape not found beside {sys.executable}"
+    args = command.split()
+    assert args[:2] == ["evo_ape", "tum"] and "-as" in args
+    subprocess.run([str(evo_ape)] + args[1:] + ["--save_results", "ape.zip", "--no_warnings"], cwd=run_dir,
+                   check=True, capture_output=True, timeout=120)
+    with zipfile.ZipFile(run_dir / "ape.zip") as zf:
+        return float(json.loads(zf.read("stats.json"))["rmse"])
 
 
 def _good_run(layouts, layout):
@@ -124,8 +142,6 @@ def test_euroc_without_camera_extrinsics_fails(layouts, tmp_path):
 
 
 def _ate_of(run_dir: Path, name: str) -> float:
-    import json
-
     return json.loads((run_dir / name.replace("/", "__") / "trial_00.json").read_text())["ate"]
 
 
