@@ -1,14 +1,18 @@
-"""The weighted objective: each term reported, the weights applied, loop term optional."""
+"""The weighted objective: each term reported, the weights applied, loop term optional.
+
+Every term is checked against an independent numpy/scipy computation (``loss_reference``), not
+against the project's own ``flow_loss`` / ``pose_loss``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-from loss_reference import clip_loop_loss_ref, exp_se3, random_pose, scaled, to_data
+from loss_reference import clip_loop_loss_ref, exp_se3, pose_error_ref, random_pose, scaled, to_data
 
 from autoloop.geometry import SE3
-from autoloop.losses import FLOW_WEIGHT, POSE_WEIGHT, LoopTargets, flow_loss, pose_loss, total_loss
+from autoloop.losses import FLOW_WEIGHT, POSE_WEIGHT, LoopTargets, total_loss
 from autoloop.model.outputs import IterationOutput
 
 
@@ -16,18 +20,37 @@ def _se3(mats) -> SE3:
     return SE3(torch.tensor(np.stack([to_data(m) for m in mats]), dtype=torch.float64))
 
 
+def flow_ref(coords: np.ndarray, coords_gt: np.ndarray, valid: np.ndarray) -> float:
+    """One iteration of DPVO's flow term by loops: per valid edge the smallest pixel error, then the mean."""
+    errors = []
+    for b in range(valid.shape[0]):
+        for e in range(valid.shape[1]):
+            if valid[b, e] > 0.5:
+                d = (coords[b, e] - coords_gt[b, e]).reshape(-1, 2)
+                errors.append(min(float(np.hypot(dx, dy)) for dx, dy in d))
+    return float(np.mean(errors)) if errors else 0.0
+
+
 def _clip(rng, n=5, iterations=4):
+    """Random clip; returns (outputs, loop targets, independently computed {loop, flow, pose})."""
     gt_c2w_metric = [random_pose(rng, max_angle=1.0, t_scale=2.0) for _ in range(n)]
     clip_scale = 0.6
     gt_w2c = [np.linalg.inv(scaled(c, clip_scale)) for c in gt_c2w_metric]
     outputs, last_pred = [], None
+    flow, pose = 0.0, 0.0
     for k in range(iterations):
         pred_w2c = [exp_se3(0.2 * rng.normal(size=6)) @ g for g in gt_w2c]
-        coords = torch.tensor(rng.normal(size=(1, 6, 3, 3, 2)), requires_grad=True)
+        coords_np = rng.normal(size=(1, 6, 3, 3, 2))
+        coords_gt_np = rng.normal(size=(1, 6, 3, 3, 2))
+        valid_np = np.array([[1.0, 1.0, 0.0, 1.0, 0.0, 1.0]])
+        flow += flow_ref(coords_np, coords_gt_np, valid_np)
+        if k >= 2:  # DPVO's pose term starts at iteration 2
+            pose += pose_error_ref(pred_w2c, gt_w2c)[0]
+        coords = torch.tensor(coords_np, requires_grad=True)
         outputs.append(IterationOutput(
-            valid=torch.ones(1, 6, dtype=torch.float64),
+            valid=torch.tensor(valid_np),
             coords=coords,
-            coords_gt=torch.tensor(rng.normal(size=(1, 6, 3, 3, 2))),
+            coords_gt=torch.tensor(coords_gt_np),
             poses=SE3(_se3(pred_w2c).data[None].requires_grad_(True)),
             poses_gt=_se3(gt_w2c)[None],
             edges_ii=torch.zeros(6, dtype=torch.long),
@@ -38,19 +61,21 @@ def _clip(rng, n=5, iterations=4):
     pairs = [(0, 4), (3, 1)]
     gt_rel = [np.linalg.inv(gt_c2w_metric[a]) @ gt_c2w_metric[b] for a, b in pairs]
     targets = LoopTargets(torch.tensor(pairs), _se3(gt_rel), clip_scale)
-    expected_loop = clip_loop_loss_ref(last_pred, gt_w2c, pairs, gt_rel, clip_scale, 1.0)
-    return outputs, targets, expected_loop
+    expected = {"loop": clip_loop_loss_ref(last_pred, gt_w2c, pairs, gt_rel, clip_scale, 1.0),
+                "flow": flow, "pose": pose}
+    return outputs, targets, expected
 
 
 def test_total_is_the_weighted_sum_of_reported_terms():
     rng = np.random.default_rng(0)
-    outputs, targets, expected_loop = _clip(rng)
+    outputs, targets, ref = _clip(rng)
     terms = total_loss(outputs, targets, loop_weight=0.35)
+    expected_loop = ref["loop"]
     assert terms.loop.item() == pytest.approx(expected_loop, rel=1e-9)
-    assert terms.flow.item() == pytest.approx(flow_loss(outputs).item(), rel=1e-12)
-    assert terms.pose.item() == pytest.approx(pose_loss(outputs).item(), rel=1e-12)
-    expected = 0.1 * terms.flow.item() + 10.0 * terms.pose.item() + 0.35 * expected_loop
-    assert terms.total.item() == pytest.approx(expected, rel=1e-12)
+    assert terms.flow.item() == pytest.approx(ref["flow"], rel=1e-12)
+    assert terms.pose.item() == pytest.approx(ref["pose"], rel=1e-9)
+    expected = 0.1 * ref["flow"] + 10.0 * ref["pose"] + 0.35 * expected_loop
+    assert terms.total.item() == pytest.approx(expected, rel=1e-9)
     assert (terms.flow_weight, terms.pose_weight, terms.loop_weight) == (0.1, 10.0, 0.35)
     assert (FLOW_WEIGHT, POSE_WEIGHT) == (0.1, 10.0)
     assert terms.num_loop_pairs == 2
@@ -91,3 +116,64 @@ def test_custom_weights_are_used_and_reported():
     assert terms.pose_weight == 0.0
     with pytest.raises(ValueError, match="no iteration"):
         total_loss([], None)
+
+
+def test_hand_made_clip_against_closed_form_values():
+    """Three frames, two iterations, values worked out by hand.
+
+    Flow: edge 0's nine pixels are off by (3, 4), (6, 8), ... so its smallest error is 5; edge 1
+    is off by 1 pixel at its best pixel; edge 2 is invalid with a huge error that must not count.
+    Iteration 0 gives (5 + 1) / 2 = 3, iteration 1 (all errors doubled) 6: L_flow = 9.
+    Pose (iteration 2 only, so absent here): 0. Total = 0.1 * 9 = 0.9; with w_loop and no pairs, still 0.9.
+    """
+    gt = SE3(torch.tensor([[[0, 0, 0, 0, 0, 0, 1.0], [1, 0, 0, 0, 0, 0, 1.0], [2, 0, 0, 0, 0, 0, 1.0]]],
+                          dtype=torch.float64))
+    outputs = []
+    for k, factor in enumerate((1.0, 2.0)):
+        coords_gt = torch.zeros(1, 3, 3, 3, 2, dtype=torch.float64)
+        coords = torch.zeros(1, 3, 3, 3, 2, dtype=torch.float64)
+        coords[0, 0] = torch.tensor([3.0, 4.0], dtype=torch.float64) * torch.arange(1, 10, dtype=torch.float64).reshape(3, 3, 1)
+        coords[0, 1] = 7.0
+        coords[0, 1, 2, 0] = torch.tensor([0.6, 0.8], dtype=torch.float64)  # |(0.6, 0.8)| = 1: the edge's best pixel
+        coords[0, 2] = 1e6
+        outputs.append(IterationOutput(valid=torch.tensor([[1.0, 1.0, 0.0]], dtype=torch.float64),
+                                       coords=coords * factor, coords_gt=coords_gt, poses=gt, poses_gt=gt,
+                                       edges_ii=torch.zeros(3, dtype=torch.long),
+                                       edges_jj=torch.ones(3, dtype=torch.long), iteration=k))
+    terms = total_loss(outputs, None, loop_weight=0.7)
+    assert terms.flow.item() == pytest.approx(9.0, rel=1e-12)
+    assert terms.pose.item() == 0.0 and terms.loop.item() == 0.0
+    assert terms.total.item() == pytest.approx(0.9, rel=1e-12)
+
+
+def test_hand_made_pose_error_closed_form():
+    """Two frames, iteration 2; the prediction rotates frame 1 by 0.3 rad about its optical axis.
+
+    Ordered pairs (0, 1) and (1, 0): the rotation error is 0.3 rad each way. The error transform
+    dP dG^-1 is (R, e_x - R e_x) for (0, 1) and (R^T, 0) for (1, 0). Its log's translation part is
+    V(theta)^-1 t; for t perpendicular to the axis V scales lengths by 2 sin(theta/2) / theta and
+    |e_x - R e_x| = 2 sin(theta/2), so |tau| = theta = 0.3 for (0, 1) and 0 for (1, 0). DPVO's
+    scale fit is 1 (the predicted centres equal the true ones).
+    Pose term = mean(tr) + mean(ro) = 0.15 + 0.3 = 0.45; total = 10 x that.
+    """
+    from scipy.spatial.transform import Rotation
+
+    def w2c(c2w_t, c2w_rotvec):
+        m = np.eye(4)
+        m[:3, :3] = Rotation.from_rotvec(c2w_rotvec).as_matrix()
+        m[:3, 3] = c2w_t
+        return np.linalg.inv(m)
+
+    gt = [w2c([0, 0, 0], [0, 0, 0]), w2c([1, 0, 0], [0, 0, 0])]
+    pred = [w2c([0, 0, 0], [0, 0, 0]), w2c([1, 0, 0], [0, 0, 0.3])]
+    out = IterationOutput(valid=torch.ones(1, 1, dtype=torch.float64),
+                          coords=torch.zeros(1, 1, 3, 3, 2, dtype=torch.float64),
+                          coords_gt=torch.zeros(1, 1, 3, 3, 2, dtype=torch.float64),
+                          poses=_se3(pred)[None], poses_gt=_se3(gt)[None],
+                          edges_ii=torch.zeros(1, dtype=torch.long), edges_jj=torch.ones(1, dtype=torch.long),
+                          iteration=2)
+    expected = 0.45
+    assert pose_error_ref(pred, gt)[0] == pytest.approx(expected, rel=1e-9)  # the numpy reference agrees
+    terms = total_loss([out], None, loop_weight=0.0)
+    assert terms.pose.item() == pytest.approx(expected, rel=1e-9)
+    assert terms.total.item() == pytest.approx(10.0 * expected, rel=1e-9)
