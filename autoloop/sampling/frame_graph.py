@@ -18,9 +18,12 @@ The procedure is the one ``dpvo_facts.md`` §f describes (DROID-SLAM's dense ind
 One deliberate difference: the distance of a frame to itself is 0 (DPVO's builder gives
 the diagonal a fake 0.1-unit motion, which its walk never needs).
 
-Speed: for each block of source frames the moved points of all targets are one batched
-matrix product ``(B, N, 3, 4) @ (B, 1, 4, P)``; a 1000-frame sequence at the 30×40 grid is
-1.2·10⁹ point projections (see the README for the time measured).
+Speed: the flow numerators ``X − rx·Z``, ``Y − ry·Z`` and Z are linear in nine per-point
+features, so each source frame's targets are one small matrix product followed by a few
+in-cache element-wise passes (single-threaded: with many small steps, threads only add
+overhead). Pairs are first screened on a 1/3 sub-grid and only those that can be within
+the stored cutoff are computed exactly. A 1000-frame sequence (30×40 grid) takes about 9 s on
+a loaded 2-core machine (README).
 """
 
 from __future__ import annotations
@@ -68,56 +71,87 @@ def _rotation_matrices(quaternions: torch.Tensor) -> torch.Tensor:
     ], dim=-1).reshape(-1, 3, 3)
 
 
-def _relative_motion(c2w: torch.Tensor, src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
-    """(K, 3, 4) float32 ``[R | t]`` of ``G = P_dst P_src^-1`` (world-to-camera P = C^-1), in float64."""
-    rot_c = _rotation_matrices(c2w[:, 3:] / c2w[:, 3:].norm(dim=-1, keepdim=True))
-    rot = rot_c.transpose(1, 2)
-    trans = -(rot @ c2w[:, :3, None])[..., 0]
-    r = rot[dst] @ rot[src].transpose(1, 2)
-    t = trans[dst] - (r @ trans[src, :, None])[..., 0]
-    return torch.cat([r, t[..., None]], dim=-1).float()
+def _world_to_camera(c2w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 3, 3) rotations and (N, 3) translations of ``P = C^-1`` (float64)."""
+    rot = _rotation_matrices(c2w[:, 3:] / c2w[:, 3:].norm(dim=-1, keepdim=True)).transpose(1, 2)
+    return rot, -(rot * c2w[:, None, :3]).sum(-1)
 
 
-def _directed_flow(motion: torch.Tensor, points: torch.Tensor, rays: torch.Tensor, fx: float, fy: float,
+def _relative_motion(rot: torch.Tensor, trans: torch.Tensor, src: int, dst: torch.Tensor) -> torch.Tensor:
+    """(M, 3, 4) float64 ``[R | t]`` of ``G = P_dst P_src^-1`` for one source and M targets
+    (broadcast products: faster than a batched matrix multiply of 3×3 matrices)."""
+    r = (rot[dst][:, :, None, :] * rot[src][None, None, :, :]).sum(-1)  # R_dst R_src^T
+    t = trans[dst] - (r * trans[src][None, None, :]).sum(-1)
+    return torch.cat([r, t[..., None]], dim=-1)
+
+
+def _features(disp: torch.Tensor, rays: torch.Tensor) -> torch.Tensor:
+    """(N, 9, P) per-point features ``[rx, ry, 1, d, rx², rx·ry, ry², rx·d, ry·d]`` of (N, P) inverse depths.
+
+    With them the numerators of the flow are linear: for ``X, Y, Z = [R | t]·[rx, ry, 1, d]``,
+    ``A = X − rx·Z`` and ``B = Y − ry·Z`` (flow ``= (fx·A/Z, fy·B/Z)``) and Z itself are one
+    matrix product per pair with the coefficients of :func:`_coefficients`.
+    """
+    rx, ry = rays[0].expand_as(disp), rays[1].expand_as(disp)
+    return torch.stack([rx, ry, torch.ones_like(disp), disp, rx * rx, rx * ry, ry * ry, rx * disp, ry * disp], dim=1)
+
+
+def _coefficients(motion: torch.Tensor) -> torch.Tensor:
+    """(3M, 9) float32 rows giving A, B, Z of each of M motions (M, 3, 4) from :func:`_features`."""
+    m = motion
+    zero = torch.zeros_like(m[:, 0, 0])
+    a = [m[:, 0, 0] - m[:, 2, 2], m[:, 0, 1], m[:, 0, 2], m[:, 0, 3], -m[:, 2, 0], -m[:, 2, 1], zero, -m[:, 2, 3], zero]
+    b = [m[:, 1, 0], m[:, 1, 1] - m[:, 2, 2], m[:, 1, 2], m[:, 1, 3], zero, -m[:, 2, 0], -m[:, 2, 1], zero, -m[:, 2, 3]]
+    z = [m[:, 2, 0], m[:, 2, 1], m[:, 2, 2], m[:, 2, 3], zero, zero, zero, zero, zero]
+    return torch.stack([torch.stack(a, -1), torch.stack(b, -1), torch.stack(z, -1)], dim=1).reshape(-1, 9).float()
+
+
+def _directed_flow(coef: torch.Tensor, feats: torch.Tensor, fx: float, fy: float,
                    max_flow: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sum of clamped flow magnitudes and count of valid points, per pair.
+    """Sum of clamped flow magnitudes and number of valid points of M directed pairs.
 
     Args:
-        motion: (K, M, 3, 4) motions of M targets for each of K sources.
-        points: (K, 4, P) homogeneous grid points ``[rx, ry, 1, d]`` of the K sources.
-        rays: (2, P) ``rx, ry`` of the grid.
+        coef: (3M, 9) from :func:`_coefficients`.
+        feats: (9, P) features of the source frame.
 
     Returns:
-        two (K, M) float64 tensors.
+        two (M,) float64 tensors.
     """
-    k, m = motion.shape[:2]
-    moved = torch.bmm(motion.reshape(k, m * 3, 4), points).view(k, m, 3, -1)  # homogeneous X, Y, Z
-    z = moved[:, :, 2]
+    abz = (coef @ feats).view(-1, 3, feats.shape[1])
+    z = abz[:, 2]
     valid = z > MIN_DEPTH
-    inv_z = z.reciprocal()  # inf/NaN where z <= 0.2 are masked out below
-    du = (moved[:, :, 0] * inv_z).sub_(rays[0]).mul_(fx)
-    dv = (moved[:, :, 1] * inv_z).sub_(rays[1]).mul_(fy)
-    mag = du.mul_(du).addcmul_(dv, dv).sqrt_().clamp_(max=max_flow).masked_fill_(~valid, 0.0)
-    return mag.sum(-1).double(), valid.sum(-1).double()
+    a = abz[:, 0] * abz[:, 0]
+    if fx == fy:
+        mag = a.addcmul_(abz[:, 1], abz[:, 1]).sqrt_().div_(z).clamp_(max=max_flow / fx).masked_fill_(~valid, 0.0)
+        total = mag.sum(-1).double() * fx
+    else:
+        a.mul_(fx * fx).addcmul_(abz[:, 1], abz[:, 1], value=fy * fy)
+        total = a.sqrt_().div_(z).clamp_(max=max_flow).masked_fill_(~valid, 0.0).sum(-1).double()
+    return total, valid.sum(-1).double()
 
 
-def _grid_points(disp: torch.Tensor, rays: torch.Tensor) -> torch.Tensor:
-    """(N, 4, P) homogeneous points of (N, P) inverse depths on the rays (2, P)."""
-    n = disp.shape[0]
-    return torch.cat([rays[None].expand(n, 2, -1), torch.ones_like(disp)[:, None], disp[:, None]], dim=1)
+#: points per matrix product: small enough to stay in cache, and below torch's grain size for
+#: splitting element-wise work over threads (see ``pairwise_flow``)
+CHUNK_POINTS = 2 ** 16
 
 
-def _all_pairs(c2w, points, rays, fx, fy, max_flow, budget=2 ** 22) -> tuple[torch.Tensor, torch.Tensor]:
-    """Directed (N, N) flow sums and valid counts of every ordered pair (source row, target column)."""
-    n, _, p = points.shape
-    block = max(1, budget // max(1, n * p))
+def _flow_sums(pose, feats, fx, fy, max_flow, mask=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Directed (N, N) flow sums and valid counts (source row, target column) of every ordered
+    pair, or of the pairs where ``mask`` (N, N) is True (zeros elsewhere)."""
+    n, _, p = feats.shape
     flow_sum = torch.zeros(n, n, dtype=torch.float64)
     valid_sum = torch.zeros(n, n, dtype=torch.float64)
+    per_chunk = max(1, CHUNK_POINTS // p)
     everyone = torch.arange(n)
-    for start in range(0, n, block):
-        src = torch.arange(start, min(n, start + block))
-        motion = _relative_motion(c2w, src.repeat_interleave(n), everyone.repeat(len(src))).view(len(src), n, 3, 4)
-        flow_sum[src], valid_sum[src] = _directed_flow(motion, points[src], rays, fx, fy, max_flow)
+    for src in range(n):
+        targets = everyone if mask is None else torch.nonzero(mask[src])[:, 0]
+        if len(targets) == 0:
+            continue
+        coef = _coefficients(_relative_motion(*pose, src, targets))
+        for start in range(0, len(targets), per_chunk):
+            tg = targets[start:start + per_chunk]
+            f, v = _directed_flow(coef[3 * start:3 * (start + len(tg))], feats[src], fx, fy, max_flow)
+            flow_sum[src, tg], valid_sum[src, tg] = f, v
     return flow_sum, valid_sum
 
 
@@ -142,46 +176,41 @@ def pairwise_flow(camera_to_world: np.ndarray, inverse_depth: np.ndarray, intrin
     Returns:
         float32 (N, N), 0 on the diagonal, inf where too few points are valid (or screened out).
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # many small ops: threads only add overhead (and collapse on a busy machine)
+    try:
+        return _pairwise_flow(camera_to_world, inverse_depth, intrinsics, max_flow, min_valid, cutoff, coarse_step)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _pairwise_flow(camera_to_world, inverse_depth, intrinsics, max_flow, min_valid, cutoff, coarse_step):
     c2w = torch.as_tensor(np.asarray(camera_to_world, dtype=np.float64))
+    pose = _world_to_camera(c2w)
     n = c2w.shape[0]
     h, w = inverse_depth.shape[1:]
     disp = torch.as_tensor(np.asarray(inverse_depth, dtype=np.float32))
     fx, fy, cx, cy = (float(v) for v in intrinsics)
     v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
-    rays_full = torch.stack([(u - cx) / fx, (v - cy) / fy]).float()  # (2, h, w)
+    rays = torch.stack([(u - cx) / fx, (v - cy) / fy]).float()  # (2, h, w)
+    full = _features(disp.reshape(n, -1), rays.reshape(2, -1))
 
-    def distances(flow_sum, valid_sum, p):
-        both_valid = valid_sum + valid_sum.T
-        dist = (flow_sum + flow_sum.T) / both_valid.clamp(min=1)
-        return dist, both_valid / (2 * p)
-
-    if cutoff is None or coarse_step <= 1 or min(h, w) < 2 * coarse_step:
-        rays = rays_full.reshape(2, -1)
-        dist, share = distances(*_all_pairs(c2w, _grid_points(disp.reshape(n, -1), rays), rays, fx, fy, max_flow),
-                                h * w)
-        dist[share < min_valid] = float("inf")
-    else:
+    mask = None
+    if cutoff is not None and coarse_step > 1 and min(h, w) >= 2 * coarse_step:
         off = coarse_step // 2
-        rays = rays_full[:, off::coarse_step, off::coarse_step].reshape(2, -1)
-        coarse = disp[:, off::coarse_step, off::coarse_step].reshape(n, -1)
-        c_dist, c_share = distances(*_all_pairs(c2w, _grid_points(coarse, rays), rays, fx, fy, max_flow),
-                                    rays.shape[1])
-        keep = (c_dist < 2 * cutoff) & (c_share >= min_valid - 0.2)
-        i, j = torch.nonzero(torch.triu(keep, diagonal=1), as_tuple=True)
-        dist = torch.full((n, n), float("inf"), dtype=torch.float64)
-        rays = rays_full.reshape(2, -1)
-        points = _grid_points(disp.reshape(n, -1), rays)
-        p = rays.shape[1]
-        chunk = max(1, 2 ** 22 // p)
-        for start in range(0, len(i), chunk):
-            a, b = i[start:start + chunk], j[start:start + chunk]
-            f_ab, v_ab = _directed_flow(_relative_motion(c2w, a, b)[:, None], points[a], rays, fx, fy, max_flow)
-            f_ba, v_ba = _directed_flow(_relative_motion(c2w, b, a)[:, None], points[b], rays, fx, fy, max_flow)
-            valid = (v_ab + v_ba)[:, 0]
-            d = (f_ab + f_ba)[:, 0] / valid.clamp(min=1)
-            d[valid < min_valid * 2 * p] = float("inf")
-            dist[a, b] = d
-            dist[b, a] = d
+        sub = rays[:, off::coarse_step, off::coarse_step].reshape(2, -1)
+        coarse = _features(disp[:, off::coarse_step, off::coarse_step].reshape(n, -1), sub)
+        f, c = _flow_sums(pose, coarse, fx, fy, max_flow)
+        both = c + c.T
+        c_dist = (f + f.T) / both.clamp(min=1)
+        mask = (c_dist < 2 * cutoff) & (both / (2 * sub.shape[1]) >= min_valid - 0.2)
+        mask.fill_diagonal_(False)
+    f, c = _flow_sums(pose, full, fx, fy, max_flow, mask)
+    both = c + c.T
+    dist = (f + f.T) / both.clamp(min=1)
+    dist[both < min_valid * 2 * h * w] = float("inf")
+    if mask is not None:
+        dist[~mask] = float("inf")
     dist.fill_diagonal_(0.0)
     return dist.float().numpy()
 
