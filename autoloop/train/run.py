@@ -126,6 +126,21 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dic
     finally:
         log.close()
     summary = {"run_dir": str(run_dir), "steps": trainer.step, "skipped_steps": trainer.skipped_total,
-               "model": str(run_dir / "model.pth"), "last": last_record}
-    say(f"done: {json.dumps({k: v for k, v in summary.items() if k != 'last'})}")
+               "model": str(run_dir / "model.pth"), "w_loop": trainer.w_loop,
+               "parameters_sha256": parameters_digest(trainer.weights()), "last": last_record}
+    say(f"done: {json.dumps({k: v for k, v in summary.items() if k not in ('last', 'parameters_sha256')})}")
+    if world.distributed:  # every rank reports, so that their agreement can be checked
+        print(f"rank {world.rank}/{world.world_size}: parameters sha256 {summary['parameters_sha256']}, "
+              f"w_loop {trainer.w_loop!r}", flush=True)
     return summary
+
+
+def parameters_digest(state_dict) -> str:
+    """sha256 of the weights' bytes in key order (equal digests: bit-identical weights)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for key, value in state_dict.items():
+        digest.update(key.encode())
+        digest.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()

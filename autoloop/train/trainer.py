@@ -1,10 +1,14 @@
 """One fine-tuning step and the state that carries from step to step.
 
 Per optimiser step, on each process: draw ``accumulation`` clips, and for each run the
-training forward (``AutoLoopNet``), ``total_loss`` with the current ``w_loop`` and a backward
-of ``total / accumulation`` (gradients accumulate; under DDP they are averaged over the ranks
-on the last clip, so the update uses the mean gradient of all ``accumulation × world_size``
-clips); then clip the gradient norm, step AdamW and the schedule, and feed the controller.
+training forward (``AutoLoopNet``), ``total_loss`` with the current ``w_loop`` and its backward
+(gradients accumulate; under DDP they are averaged over the ranks on the last clip); divide by
+``accumulation``, so the update uses the mean of the per-clip gradients of all
+``accumulation × world_size`` clips; then clip the gradient norm, step AdamW and the schedule,
+and feed the controller. The loss is not divided before the backward: DPVO's gradient clip
+inside the update operator (±0.01 on activation gradients) is not linear in the loss scale,
+and a pre-scaled loss gave a clearly different gradient (norm 32.6 instead of 27.5 on a
+test pair of clips).
 
 The clip stream is positional: clip ``k`` of the run (``k = (step·A + m)·W + rank`` for clip
 ``m`` of the step on ``rank``) is sampled with a generator seeded from ``(seed, k)``, and the
@@ -168,8 +172,11 @@ class Trainer:
                 terms = total_loss(outputs, targets, loop_weight=0.0 if structure_only else w_loop,
                                    flow_weight=cfg.loss.flow_weight, pose_weight=cfg.loss.pose_weight,
                                    delta=cfg.loss.loop_delta)
-                # the backward always runs, so every rank takes part in DDP's gradient reduction
-                (terms.total / len(clips)).backward()
+                # the backward always runs, so every rank takes part in DDP's gradient reduction;
+                # not pre-scaled by 1/accumulation: the update operator's gradient clip (±0.01
+                # on its activations' gradients, DPVO's) is not linear in the loss scale, so
+                # each clip's gradient must be the one DPVO computes for that clip alone
+                terms.total.backward()
             values = [float(terms.flow.detach()), float(terms.pose.detach()), float(terms.total.detach()),
                       float(terms.loop.detach())]
             if not all(math.isfinite(v) for v in values):
@@ -187,6 +194,9 @@ class Trainer:
         loop_mean = loop_sum / loop_clips if loop_clips else 0.0
 
         params = [p for p in self.module.parameters() if p.grad is not None]
+        if len(clips) > 1:  # sum over this rank's clips -> mean (DDP already averaged over ranks)
+            for p in params:
+                p.grad.div_(len(clips))
         if cfg.optimizer.grad_clip is not None:
             grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.optimizer.grad_clip))
         else:
