@@ -107,18 +107,41 @@ class VOConfig:
             raise ValueError(f"VOConfig.keyframe_flow_beta must be in [0, 1], got {self.keyframe_flow_beta}")
 
 
-@functools.lru_cache(maxsize=None)
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU multiplies bf16 natively (AMX-BF16 or AVX512-BF16 in /proc/cpuinfo)."""
+def _cpuinfo_flags() -> set:
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    return bool(flags & {"amx_bf16", "avx512_bf16"})
+                    return set(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return False
+    return set()
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 natively, i.e. faster than fp32.
+
+    The flags (AMX-BF16 or AVX512-BF16 in /proc/cpuinfo) are necessary but not sufficient:
+    a virtual machine may list them without enabling the AMX state, and torch then runs bf16
+    products at a fraction of the fp32 rate. So a short timed product decides (once, ~0.1 s).
+    """
+    if not _cpuinfo_flags() & {"amx_bf16", "avx512_bf16"}:
+        return False
+    import time
+
+    def rate(dtype):
+        a = torch.randn(512, 512).to(dtype)
+        torch.mm(a, a)  # warm-up
+        best = float("inf")
+        for _ in range(3):
+            start = time.perf_counter()
+            for _ in range(4):
+                torch.mm(a, a)
+            best = min(best, time.perf_counter() - start)
+        return 1.0 / best
+
+    return rate(torch.bfloat16) > 1.3 * rate(torch.float32)
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype:

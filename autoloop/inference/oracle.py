@@ -84,26 +84,29 @@ class OracleUpdate:
         """(E, 2) true reprojection of each edge's patch centre (1/4 res) and (E,) validity."""
         device = inputs.coords.device
         self._to(device)
+        # the true world point of every patch in the buffer (S·M of them, far fewer than edges)
+        S = inputs.frame_index.shape[0]
         c = inputs.patches.shape[-1] // 2
-        centre = inputs.patches[inputs.kk, :2, c, c].to(torch.float64)  # (E, 2), 1/4-res pixels
-        frame_i = inputs.frame_index[inputs.ii]
-        frame_j = inputs.frame_index[inputs.jj]
-        if inputs.ii.numel() and int(torch.maximum(frame_i.max(), frame_j.max())) >= len(self):
+        centre = inputs.patches[:, :2, c, c].to(torch.float64)  # (S·M, 2), 1/4-res pixels
+        M = centre.shape[0] // S
+        frame_of_patch = inputs.frame_index.repeat_interleave(M)
+        if S and int(inputs.frame_index.max()) >= len(self):
             raise IndexError(f"OracleUpdate: a frame beyond the {len(self)} ground-truth frames was tracked")
         fq, cq = inputs.intrinsics[:2].to(torch.float64), inputs.intrinsics[2:].to(torch.float64)
         ray = (centre - cq) / fq  # normalised image coordinates
-        fk, ck = self.intrinsics[:2], self.intrinsics[2:]
         H, W = self.depth.shape[1:]
-        pixel = torch.round(ray * fk + ck).long()
+        pixel = torch.round(ray * self.intrinsics[:2] + self.intrinsics[2:]).long()
         inside = (pixel[:, 0] >= 0) & (pixel[:, 0] < W) & (pixel[:, 1] >= 0) & (pixel[:, 1] < H)
-        z = self.depth[frame_i, pixel[:, 1].clamp(0, H - 1), pixel[:, 0].clamp(0, W - 1)]
-        valid = inside & torch.isfinite(z) & (z > 0)
-        z = torch.where(valid, z, torch.ones_like(z))
-        point_i = torch.cat([ray * z[:, None], z[:, None]], dim=1)
-        point_world = (self._c2w_r[frame_i] @ point_i[:, :, None])[..., 0] + self._c2w_t[frame_i]
-        point_j = (self._w2c_r[frame_j] @ point_world[:, :, None])[..., 0] + self._w2c_t[frame_j]
+        z = self.depth[frame_of_patch, pixel[:, 1].clamp(0, H - 1), pixel[:, 0].clamp(0, W - 1)]
+        good = inside & torch.isfinite(z) & (z > 0)
+        z = torch.where(good, z, torch.ones_like(z))
+        point = torch.cat([ray * z[:, None], z[:, None]], dim=1)
+        world = (self._c2w_r[frame_of_patch] @ point[:, :, None])[..., 0] + self._c2w_t[frame_of_patch]
+        # per edge: one rigid transform and a projection
+        frame_j = inputs.frame_index[inputs.jj]
+        point_j = (self._w2c_r[frame_j] @ world[inputs.kk, :, None])[..., 0] + self._w2c_t[frame_j]
         depth_j = point_j[:, 2]
-        valid &= depth_j > 1e-6
+        valid = good[inputs.kk] & (depth_j > 1e-6)
         target = point_j[:, :2] / torch.where(valid, depth_j, torch.ones_like(depth_j))[:, None] * fq + cq
         return target, valid
 

@@ -49,7 +49,8 @@ class UpdateInputs(NamedTuple):
         net: (1, E, D) hidden states. context: (1, E, D) context features of the patches.
         corr: (1, E, 882) correlation features, or None when the callable does not need them.
         ii, jj, kk: (E,) source keyframe, target keyframe and patch of each edge.
-        coords: (1, E, 2, P, P) current reprojection of each edge's patch (1/4 res).
+        coords: (1, E, 2, P, P) current reprojection of each edge's patch (1/4 res); only the
+            centre pixel, (1, E, 2, 1, 1), for an update that reads no correlation.
         patches: (S·M, 3, P, P) patch buffer (x, y, inverse depth) of the slots in use.
         frame_index: (S,) int64 track()-call index of the frame in each keyframe slot.
         intrinsics: (4,) 1/4-resolution ``(fx, fy, cx, cy)``.
@@ -106,6 +107,7 @@ class VisualOdometry:
         if self.update_fn is None:
             raise ValueError("VisualOdometry: give a network, an update callable, or both")
         self.needs_features = getattr(self.update_fn, "needs_features", True)
+        self.needs_correlation = self.needs_features and getattr(self.update_fn, "needs_correlation", True)
         if self.net is None and self.needs_features:
             raise ValueError("VisualOdometry: this update needs network features, but net is None")
         self.dtype = resolve_precision(self.cfg.precision, self.device)
@@ -247,10 +249,18 @@ class VisualOdometry:
 
     # ------------------------------------------------------------------ rounds
     def _reproject(self, ii, jj, kk) -> torch.Tensor:
-        """(1, E, 2, P, P) reprojected patches for edges over the slots 0..n (n included)."""
+        """(1, E, 2, P, P) reprojected patches for edges over the slots 0..n (n included).
+
+        Only the centre pixel ((1, E, 2, 1, 1)) when the update reads no correlation: the
+        other pixels serve only the correlation lookup.
+        """
         g = self.graph
         s = g.n + 1
-        return reproject(g.poses_[:s], g.patches_[:s].flatten(0, 1), g.intrinsics_[:s], ii, jj, kk)
+        patches = g.patches_[:s].flatten(0, 1)
+        if not self.needs_correlation:
+            c = self.P // 2
+            patches = patches[:, :, c:c + 1, c:c + 1]
+        return reproject(g.poses_[:s], patches, g.intrinsics_[:s], ii, jj, kk)
 
     def _run_update(self, net, ii, jj, kk, coords):
         g = self.graph
@@ -258,7 +268,7 @@ class VisualOdometry:
         with self._autocast():
             if self.needs_features:
                 ctx = self.features.context(kk)
-                if getattr(self.update_fn, "needs_correlation", True):
+                if self.needs_correlation:
                     corr = self.features.correlation(coords, kk, jj)
             s = g.n + 1
             inputs = UpdateInputs(net, ctx, corr, ii, jj, kk, coords, g.patches_[:s].flatten(0, 1),
@@ -278,8 +288,9 @@ class VisualOdometry:
 
     def _update(self) -> None:
         """One round: update operator over every edge, then the inference BA."""
-        g, cfg, c = self.graph, self.cfg, self.P // 2
+        g, cfg = self.graph, self.cfg
         coords = self._reproject(g.ii, g.jj, g.kk)
+        c = coords.shape[-1] // 2
         net, delta, weight = self._run_update(g.net, g.ii, g.jj, g.kk, coords)
         g.net = net.to(g.net.dtype)
         target = coords[0, :, :, c, c] + delta[0].float()
@@ -311,7 +322,7 @@ class VisualOdometry:
             k = g.n - cfg.keyframe_index
             relative = (SE3(g.poses_[k]) * SE3(g.poses_[k - 1]).inv()).data.clone()
             g.removed[int(g.frame_index_np[k])] = (int(g.frame_index_np[k - 1]), relative)
-            g.remove_edges((g.ii == k) | (g.jj == k))
+            g.remove_edges(self._edges_touching(k))
             self._shift_indices(k)
             g.shift_slots(k)
             if self.features is not None:
@@ -320,13 +331,18 @@ class VisualOdometry:
             g.m -= M
         g.remove_edges(self._edges_beyond_window())
 
+    def _edges_touching(self, k: int) -> torch.Tensor:
+        """(E,) mask of the edges from or into keyframe k (a hook, so tests can break it)."""
+        g = self.graph
+        return (g.ii == k) | (g.jj == k)
+
     def _shift_indices(self, k: int) -> None:
         """Renumber the edges once keyframe k is gone (a hook, so tests can break it)."""
         g = self.graph
         shift_after_removal(g.ii, g.jj, g.kk, k, g.M)
 
     def _edges_beyond_window(self) -> torch.Tensor:
-        """(E,) mask of the edges whose patch is older than the removal window."""
+        """(E,) mask of the edges whose patch is older than the removal window (a hook, as above)."""
         g = self.graph
         return torch.div(g.kk, g.M, rounding_mode="floor") < g.n - self.cfg.removal_window
 
