@@ -16,7 +16,7 @@ Pairs used: pairs with a ground-truth pose whose stored ground-truth overlap is 
 from __future__ import annotations
 
 import hashlib
-import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -32,7 +32,9 @@ from autoloop.sampling.frame_graph import FrameGraph, load_frame_graph
 from autoloop.sampling.sequences import find_training_sequences
 from autoloop.sampling.walk import loop_clip_frames, plain_clip_frames, randint
 
-__all__ = ["TrainingSet", "TrainingSequence"]
+__all__ = ["TrainingSet", "TrainingSequence", "check_frame_files"]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -177,6 +179,7 @@ class TrainingSet:
         counts = dict(sequences_found=len(kept) + len(excluded), sequences_excluded=len(excluded),
                       sequences_in_database=len(records), database_sequences_with_pairs=0,
                       sequences_with_pairs_excluded=0, sequences_missing=0, sequences_frame_count_differs=0,
+                      sequences_intrinsics_differ=0,
                       pairs_in_database=sum(len(v) for v in pairs_by_seq.values()), pairs_of_used_sequences=0,
                       pairs_without_gt_pose=0, pairs_without_gt_overlap=0, pairs_below_min_gt_overlap=0,
                       pairs_on_bad_frames=0, pairs_kept=0, sequences_used=0, sequences_without_kept_pairs=0,
@@ -215,6 +218,18 @@ class TrainingSet:
                 problems.append(f"{folder}: {len(seq)} frames, but the database has {expected} frames for {name!r} "
                                 f"(pairs up to frame {top}); it was built from other data")
                 continue
+            stored_size = getattr(record, "image_size", None)
+            if stored_size and tuple(int(v) for v in stored_size) != tuple(seq.image_size):
+                counts["sequences_frame_count_differs"] += 1
+                problems.append(f"{folder}: images are {seq.image_size[0]}x{seq.image_size[1]}, the database was "
+                                f"built from {stored_size[0]}x{stored_size[1]} images for {name!r}")
+                continue
+            stored_k = getattr(record, "intrinsics", None)
+            if stored_k and not np.allclose(stored_k, seq.intrinsics, rtol=1e-6, atol=1e-6):
+                counts["sequences_intrinsics_differ"] += 1
+                problems.append(f"{folder}: intrinsics {list(seq.intrinsics)} (intrinsics.txt or defaults), but the "
+                                f"database verified {name!r} with {list(stored_k)}; rebuild the loop database")
+                continue
             if seq.depth_paths is None:
                 raise DataError(f"{folder}: no depth_left/*.npy; training needs metric depth (float32 .npy z-depth "
                                 f"in metres, one per image)")
@@ -240,6 +255,7 @@ class TrainingSet:
         if not used:
             raise DataError(f"{loops_db}: no usable loop pair for training ({_describe(counts)})")
 
+        _log.info("training set from %s: %s", loops_db, _describe(counts))
         cls._load_graphs(used, config, rank, world_size, progress)
         for s in used:
             digest.update(f"seq {s.name} {len(s.sequence)} {len(s.sequence.depth_paths)}".encode())

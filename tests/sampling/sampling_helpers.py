@@ -31,7 +31,7 @@ def relative_row(seq: TartanAirSequence, i: int, j: int) -> np.ndarray:
 
 
 def write_db(path: Path, root: Path, pairs: dict, overlaps: dict | None = None, frames: dict | None = None,
-             bad_frames: dict | None = None) -> Path:
+             bad_frames: dict | None = None, folders: dict | None = None) -> Path:
     """A loop database for the sequences under ``root``.
 
     Args:
@@ -39,19 +39,21 @@ def write_db(path: Path, root: Path, pairs: dict, overlaps: dict | None = None, 
         overlaps: (name, i, j) -> stored gt_overlap (default 0.9).
         frames: name -> num_frames to record (default: the real count).
         bad_frames: name -> list of bad frame indices.
+        folders: name -> sequence folder (default ``root / name``).
     """
     overlaps, frames, bad_frames = overlaps or {}, frames or {}, bad_frames or {}
     db = LoopDatabase.create(path, {"config": "{}", "config_fingerprint": "test", "algorithm_version": "1",
                                     "autoloop_version": "test", "descriptor": "test", "gt_loop_definition": "test"})
     with db:
         for name, ij in pairs.items():
-            folder = root / name if name != "." else root
+            folder = (folders or {}).get(name, root / name if name != "." else root)
             seq = TartanAirSequence(folder)
             rows = [LoopPair(name, i, j, 0.9, 50, 0.5, 100, None, relative_row(seq, i, j),
                              overlaps.get((name, i, j), 0.9), 0.8) for i, j in ij]
             record = SequenceRecord(name=name, path=str(folder), status="done",
                                     num_frames=frames.get(name, len(seq)), num_pairs=len(rows),
-                                    has_poses=True, has_depth=True)
+                                    has_poses=True, has_depth=True, intrinsics=list(seq.intrinsics),
+                                    image_size=list(seq.image_size))
             bad = [(f, str(seq.image_paths[f]), "unreadable") for f in bad_frames.get(name, [])]
             db.write_sequence(record, rows, bad)
     return path

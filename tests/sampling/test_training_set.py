@@ -62,7 +62,7 @@ def test_clips_loop_and_plain(training_set):
         assert batch["poses"].data.shape == (1, 8, 7) and batch["intrinsics"].shape == (1, 8, 4)
         assert torch.isfinite(batch["disps"]).all() and 0 <= batch["images"].min() and batch["images"].max() <= 255
     for c in plains:
-        assert c.loop_pairs.shape == (0, 2)
+        assert c.loop_pairs.shape == (0, 2) and c.loop_targets().pairs.shape == (0, 2)  # no loop loss
     kept = {(seq.name, p.i, p.j) for seq in training_set.sequences for p in seq.pairs}
     for c in loops:
         assert c.loop_pairs.shape[0] >= 1
@@ -110,6 +110,15 @@ def test_dpvo_test_trajectories_are_excluded_by_path_suffix(scenes, tmp_path):
         TrainingSet.build([root], db, SamplingConfig(num_frames=8, exclude=("office2/Hard/P0070",)))
 
 
+def test_several_roots(scenes, tmp_path):
+    folders = {"room_loop_000": scenes / ROOM, "street_loop_000": scenes / STREET}
+    db = write_db(tmp_path / "r.db", scenes, {"room_loop_000": [(3, 33)], "street_loop_000": [(5, 35)]},
+                  folders=folders)
+    ts = TrainingSet.build([scenes / "room", scenes / "street"], db, CFG)
+    assert sorted(s.name for s in ts.sequences) == ["room_loop_000", "street_loop_000"]
+    assert [s.sequence.path for s in sorted(ts.sequences, key=lambda s: s.name)] == list(folders.values())
+
+
 def test_intrinsics_file_overrides_defaults(scenes, tmp_path):
     root, name = copy_scene(scenes, tmp_path)
     (root / name / "intrinsics.txt").write_text("40.0 41.0 30.5 22.5\n")
@@ -120,6 +129,14 @@ def test_intrinsics_file_overrides_defaults(scenes, tmp_path):
 
 
 # ---------------------------------------------------------------------------------- bad data
+
+
+def test_intrinsics_changed_after_the_database_was_built(scenes, tmp_path):
+    root, name = copy_scene(scenes, tmp_path)
+    db = write_db(tmp_path / "k2.db", root, {name: [(3, 33)]})
+    (root / name / "intrinsics.txt").write_text("40.0 41.0 30.5 22.5\n")
+    with pytest.raises(DataError, match=r"intrinsics \[40.0, 41.0, 30.5, 22.5\].*database verified.*rebuild"):
+        TrainingSet.build([root], db, CFG)
 
 
 def test_database_sequence_missing_from_the_data(scenes, tmp_path):
