@@ -4,9 +4,13 @@
 // and adds its terms to C, w, E, B and v with atomicAdd; the Schur complement, the damped
 // Cholesky solve (linalg_cholesky_ex, dX = 0 where it fails, without a host sync) and the
 // depth back-substitution are small dense ATen ops; two kernels then retract the free poses
-// and update the inverse depths.
+// and update the inverse depths. Nothing waits on the host: every patch of the buffer is a
+// depth unknown (unused ones have C = w = 0 and are masked out of the depth update), so no
+// nonzero() count is needed, and the index range checks run only under
+// AUTOLOOP_DEBUG_CHECKS=1 (include/checks.h).
 #include <ATen/ATen.h>
 #include <c10/cuda/CUDAException.h>
+#include <c10/cuda/CUDAGuard.h>
 #include <c10/cuda/CUDAStream.h>
 #include <torch/extension.h>
 
@@ -78,12 +82,13 @@ __global__ void retract_kernel(double* __restrict__ G, const double* __restrict_
   for (int c = 0; c < 7; ++c) G[(win.t0 + a) * 7 + c] = moved[c];
 }
 
-__global__ void depth_kernel(double* __restrict__ patch, const int64_t* __restrict__ patch_ids,
+__global__ void depth_kernel(double* __restrict__ patch, const bool* __restrict__ used,
                              const double* __restrict__ dZ, int64_t m, int64_t PP, bool clamp_depth) {
   const int64_t idx = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
   if (idx >= m * PP) return;
   const int64_t k = idx / PP, p = idx % PP;
-  double* d = patch + (patch_ids[k] * 3 + 2) * PP + p;
+  if (!used[k]) return;  // patches no edge refers to stay bit-identical
+  double* d = patch + (k * 3 + 2) * PP + p;
   *d = autoloop::bound_depth(*d + dZ[k], clamp_depth);
 }
 
@@ -99,11 +104,12 @@ std::tuple<at::Tensor, at::Tensor> ba_cuda(const at::Tensor& poses_in, const at:
                                            std::optional<at::ArrayRef<double>> bounds, double max_residual,
                                            c10::string_view depth_update, bool structure_only_in) {
   AUTOLOOP_CHECK_CUDA(poses_in);
+  const c10::cuda::CUDAGuard device_guard(poses_in.device());
   const BaSizes s = autoloop::ba_check_inputs(poses_in, patches_in, intrinsics_in, targets_in, weights_in, ii_in,
                                               jj_in, kk_in, t0_in, t1_in, iterations, bounds, depth_update);
   if (s.E == 0 || iterations == 0) return {poses_in.clone(), patches_in.clone()};
   const auto ii = ii_in.contiguous(), jj = jj_in.contiguous(), kk = kk_in.contiguous();
-  {  // out-of-range indices would read out of bounds (one sync)
+  if (autoloop::debug_checks()) {  // out-of-range indices would read out of bounds (a host sync)
     const auto ij = at::cat({ii, jj});
     const int64_t lo = ij.min().item<int64_t>(), hi = ij.max().item<int64_t>();
     TORCH_CHECK(lo >= 0 && hi < s.N, "ii and jj must index the ", s.N, " poses, got range [", lo, ", ", hi, "]");
@@ -121,12 +127,11 @@ std::tuple<at::Tensor, at::Tensor> ba_cuda(const at::Tensor& poses_in, const at:
   const auto intr = intrinsics_in.to(at::kDouble).contiguous();
   const auto targets = targets_in.to(at::kDouble).contiguous();
   const auto weights = weights_in.to(at::kDouble).contiguous();
-  // the patches that take part, in ascending id, and each patch's dense index
-  auto used = at::zeros({s.M}, kk.options());
-  used.index_fill_(0, kk, 1);
-  const auto patch_ids = used.nonzero().view(-1).contiguous();
-  const auto dense_of = (used.cumsum(0) - 1).contiguous();
-  const int64_t m = patch_ids.size(0);
+  // every patch is a depth unknown (dense index = patch id); `used` marks those an edge sees
+  auto used = at::zeros({s.M}, kk.options().dtype(at::kBool));
+  used.index_fill_(0, kk, true);
+  const auto dense_of = at::arange(s.M, kk.options()).contiguous();
+  const int64_t m = s.M;
   Box box{{0, 0, 0, 0}, bounds.has_value()};
   if (box.given)
     for (int c = 0; c < 4; ++c) box.v[c] = (*bounds)[c];
@@ -165,7 +170,7 @@ std::tuple<at::Tensor, at::Tensor> ba_cuda(const at::Tensor& poses_in, const at:
       C10_CUDA_KERNEL_LAUNCH_CHECK();
     }
     dZ = dZ.contiguous();
-    depth_kernel<<<blocks_for(m * PP, 256), 256, 0, stream>>>(patch.data_ptr<double>(), patch_ids.data_ptr<int64_t>(),
+    depth_kernel<<<blocks_for(m * PP, 256), 256, 0, stream>>>(patch.data_ptr<double>(), used.data_ptr<bool>(),
                                                               dZ.data_ptr<double>(), m, PP, s.clamp_depth);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   }

@@ -1,5 +1,5 @@
-// ba: Gauss-Newton bundle adjustment over the patch graph (the contract in
-// notes/ba_contract.md; the pure-PyTorch twin is autoloop.ops.ba.ba_reference).
+// ba: Gauss-Newton bundle adjustment over the patch graph. The contract is the docstring of
+// autoloop/ops/ba.py (ba_reference, the pure-PyTorch twin the tests hold this kernel to).
 //
 // ba(poses, patches, intrinsics, targets, weights, ii, jj, kk, t0, t1, iterations, lmbda, ep,
 //    bounds, max_residual, depth_update, structure_only) -> (poses, patches)
@@ -16,7 +16,7 @@
 //   Returns new (N, 7) poses and (M, 3, P, P) patches; poses outside [t0, t1) and patches no
 //   edge refers to are copied unchanged. All arithmetic is done in float64.
 // Per iteration: residual r = target - proj(centre); an edge is valid when the homogeneous Z
-// of its centre in frame jj is > 0.2, |r|_inf < max_residual and the projection lies strictly
+// of its centre in frame jj is > 0.2, ||r||_2 < max_residual and the projection lies strictly
 // inside bounds (invalid edges contribute nothing); with W = diag(weights) the normal
 // equations B (poses), E (poses x depths), C (depths), v, w are assembled, Q = 1/(C + lmbda),
 // S = B - E Q E^T, y = v - E Q w, S_ii += ep + 1e-4 S_ii, S dX = y by Cholesky (dX = 0 if it
@@ -98,8 +98,9 @@ AUTOLOOP_HD bool linearize_centre(const T* gij, const T* ki, const T* kj, const 
   const T zc = Z < T(0.1) ? T(0.1) : Z;  // projection clamps Z (NaN stays NaN: the edge is invalid)
   const T u = kj[0] * X / zc + kj[2], v = kj[1] * Y / zc + kj[3];
   const T r0 = target[0] - u, r1 = target[1] - v;
-  if (!(Z > T(0.2) && fabs(r0) < max_residual && fabs(r1) < max_residual && u > box[0] && v > box[1] &&
-        u < box[2] && v < box[3]))
+  // the residual gate is on the Euclidean norm, as in both of upstream's BAs
+  if (!(Z > T(0.2) && sqrt(r0 * r0 + r1 * r1) < max_residual && u > box[0] && v > box[1] && u < box[2] &&
+        v < box[3]))
     return false;
   r[0] = r0, r[1] = r1;
   const T q = T(1) / Z, fx = kj[0], fy = kj[1];
