@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import logging
 import pickle
+import re
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -73,6 +75,39 @@ def normalize_state_dict_keys(state_dict: Mapping[str, torch.Tensor]) -> dict[st
     return clean
 
 
+#: what every "cannot read" message says is expected
+EXPECTED = ("a torch.save file holding a state dict (name -> tensor, e.g. upstream's dpvo.pth) "
+            "or an AutoLoop checkpoint")
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's default format is a zip archive
+_PICKLE_PROTO = 0x80  # a legacy torch.save file is a pickle stream, which starts with PROTO
+
+
+def _load_weights_only(path: Path, map_location: Any):
+    """``torch.load(weights_only=True)`` with the loader's own errors, naming the file and what was expected."""
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if not head:
+        raise CheckpointError(f"{path}: the file is empty; expected {EXPECTED}")
+    if not head.startswith(_ZIP_MAGIC) and head[0] != _PICKLE_PROTO:
+        raise CheckpointError(f"{path}: not a torch checkpoint (it starts with {head!r}, neither a zip archive nor "
+                              f"a pickle); expected {EXPECTED}")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # torch's pickle-protocol notice
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = re.search(r"Unsupported (?:global|class): ?(?:GLOBAL )?([\w.]+)", str(err))
+        what = f" (it contains a {found.group(1)})" if found else ""
+        raise CheckpointError(
+            f"{path}: holds pickled Python objects, not only tensors{what}, so torch.load(weights_only=True) "
+            f"refuses it (pickled code is never run); expected {EXPECTED}. "
+            "If it holds a whole module, save module.state_dict() instead"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError) as err:
+        raise CheckpointError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {err}); "
+                              f"expected {EXPECTED}") from None
+
+
 def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Read a checkpoint file into a clean state dict.
 
@@ -86,21 +121,15 @@ def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[dict[s
 
     Raises:
         FileNotFoundError: no such file.
-        CheckpointError: unreadable file, not a dict, unknown format/version, non-tensor
-            entries in the state dict.
+        CheckpointError: empty file, not a torch.save file, a pickle holding objects (refused by
+            ``weights_only=True``, never executed), truncated archive, not a dict, unknown
+            format/version, non-tensor entries in the state dict; each names the file and what
+            was expected.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        obj = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as err:
-        raise CheckpointError(
-            f"{path}: refused by torch.load(weights_only=True); it holds objects other than tensors "
-            f"and plain containers ({err})"
-        ) from err
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"{path}: not a readable torch checkpoint ({err})") from err
+    obj = _load_weights_only(path, map_location)
     if not isinstance(obj, Mapping):
         raise CheckpointError(f"{path}: expected a dict (a state dict or an AutoLoop checkpoint), got {type(obj).__name__}")
 
