@@ -22,6 +22,8 @@ INSTALL_INPUTS := setup.py requirements.txt $(shell find cuda_ext -type f 2>/dev
 setup: $(STAMP)
 
 $(STAMP): $(INSTALL_INPUTS)
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 10))' || \
+		{ echo "AutoLoop needs Python >= 3.10 ($(PYTHON) is $$($(PYTHON) -V 2>&1)); use PYTHON=python3.11"; exit 1; }
 	@test -x $(PY) || $(PYTHON) -m venv --system-site-packages $(VENV)
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -r requirements.txt

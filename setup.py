@@ -80,7 +80,8 @@ setup(
     version="0.1.0",
     description="Loop-closure-aware fine-tuning of DPVO with an RL-controlled loop-loss weight",
     license="MIT",
-    python_requires=">=3.9",
+    # 3.10: the configs use `X | None` annotations, which typing.get_type_hints evaluates at load time
+    python_requires=">=3.10",
     packages=find_packages(include=["autoloop", "autoloop.*"]),
     # torch is deliberately not pinned here: a loose requirement could pull a multi-GB CUDA
     # build. Install the torch you want first (see README); requirements.txt lists the rest.

@@ -24,7 +24,10 @@ import yaml
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "from_dict", "load_config", "to_dict", "save_config", "parse_overrides"]
+__all__ = ["ConfigError", "from_dict", "load_config", "merge_mappings", "to_dict", "save_config", "parse_overrides"]
+
+# `X | Y` annotations evaluate to types.UnionType (Python >= 3.10, which setup.py requires)
+_UNION_ORIGINS = (typing.Union, types.UnionType)
 
 
 class ConfigError(ValueError):
@@ -43,7 +46,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
 
     if tp is Any:
         return value
-    if origin in (typing.Union, types.UnionType):
+    if origin in _UNION_ORIGINS:
         if value is None and type(None) in args:
             return None
         errors = []
@@ -155,14 +158,16 @@ def parse_overrides(overrides: Iterable[str]) -> dict:
     return out
 
 
-def _merge(base: dict, extra: Mapping) -> dict:
+def merge_mappings(base: Mapping, extra: Mapping) -> dict:
+    """``base`` updated by ``extra``, recursively for nested mappings (neither is modified)."""
     merged = dict(base)
     for k, v in extra.items():
         if isinstance(v, Mapping) and isinstance(merged.get(k), Mapping):
-            merged[k] = _merge(merged[k], v)
+            merged[k] = merge_mappings(merged[k], v)
         else:
             merged[k] = v
     return merged
+
 
 
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Iterable[str] = ()) -> T:
@@ -185,7 +190,7 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Iterabl
         data = dict(loaded)
     overrides = list(overrides)
     if overrides:
-        data = _merge(data, parse_overrides(overrides))
+        data = merge_mappings(data, parse_overrides(overrides))
         source += " + overrides"
     return from_dict(cls, data, source=source)
 
