@@ -4,7 +4,8 @@
     python scripts/eval.py --dataset kitti --root data/kitti/dataset --weights dpvo.pth
     python scripts/eval.py --dataset euroc --root data/euroc --weights dpvo.pth --trials 5 --out runs/euroc
     python scripts/eval.py --dataset tum --root data/tum --weights dpvo.pth --sequences rgbd_dataset_freiburg1_xyz
-    python scripts/eval.py --dataset tartanair --root data/synthetic_tartan --oracle --trials 1
+    python scripts/eval.py --dataset tartanair --root data/tartanair_test --split test --weights dpvo.pth
+    python scripts/eval.py --dataset tartanair --root data/synthetic --sequences room_loop_000 --oracle --trials 1
 
 Writes into --out: per-sequence trajectories (TUM, one per trial), results.json, results.csv,
 results.md (the paper's table with DPVO's and AutoLoop's published numbers) and top-view PNGs.
@@ -37,6 +38,8 @@ def build_parser():
                    help="dataset protocol YAML (default: configs/eval/<dataset>.yaml)")
     p.add_argument("--dataset-set", dest="dataset_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="dataset config override (repeatable)")
+    p.add_argument("--split", choices=["validation", "test"], default=None,
+                   help="tartanair: DPVO's 32 validation trajectories (default) or the ECCV 2020 mono test split")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/eval/<dataset>)")
     p.add_argument("--oracle", action="store_true", help="ground-truth oracle update (generated data with depth)")
     p.add_argument("--stride", type=int, default=None, help="frame stride (default: the dataset's protocol)")
@@ -55,11 +58,16 @@ def main(argv=None) -> int:
     def body() -> int:
         from autoloop.eval import EvalConfig, main as eval_main
 
+        dataset_overrides = list(args.dataset_overrides)
+        if args.split is not None:
+            if args.dataset != "tartanair":
+                raise ValueError("--split applies to --dataset tartanair only")
+            dataset_overrides.append(f"split={args.split}")
         config = EvalConfig(
             dataset=args.dataset, root=args.root, out=args.out or Path("runs/eval") / args.dataset,
             weights=args.weights, sequences=list(args.sequences), trials=args.trials, seed=args.seed,
             vo_config=args.config, vo_overrides=list(args.vo_overrides), dataset_config=args.dataset_config,
-            dataset_overrides=list(args.dataset_overrides), stride=args.stride, oracle=args.oracle,
+            dataset_overrides=dataset_overrides, stride=args.stride, oracle=args.oracle,
             device=args.device, max_frames=args.max_frames, plots=not args.no_plots, resume=not args.no_resume,
             progress=not args.no_progress)
         run = eval_main(config)
