@@ -23,20 +23,31 @@ def _load_script():
 
 def test_script_writes_a_png(tmp_path, capsys):
     out = tmp_path / "sub" / "trace.png"
-    result = _load_script().main(["--optimum", "0.4", "0.7", "--steps", "120", "--out", str(out),
-                                  "--set", "train_every=20", "gradient_steps=1"])
-    assert result == out
+    code = _load_script().main(["--optimum", "0.4", "0.7", "--steps", "120", "--out", str(out),
+                                "--set", "train_every=20", "--set", "gradient_steps=1"])
+    assert code == 0
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-    assert "mean w_loop over the last 500 steps" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "mean w_loop over the last 500 steps" in captured.out
+    assert captured.err.startswith("autoloop backend:")  # every script prints the backend line
     assert not list(out.parent.glob(".*.tmp"))  # the atomic write left nothing behind
 
 
-def test_script_rejects_unknown_config_keys(tmp_path):
-    from autoloop.config import ConfigError
+def test_package_main_is_what_the_script_runs(tmp_path):
+    from autoloop.config import load_config
+    from autoloop.curriculum import CurriculumConfig
+    from autoloop.curriculum.plot import ToyPlotOptions, main
 
-    with pytest.raises(ConfigError, match="nosuchkey"):
-        _load_script().main(["--steps", "10", "--out", str(tmp_path / "x.png"), "--set", "nosuchkey=1"])
+    cfg = load_config(CurriculumConfig, None, ["train_every=20", "gradient_steps=1"])
+    out = main(cfg, ToyPlotOptions(optimum=(0.5,), steps=60, out=tmp_path / "p.png"))
+    assert out == tmp_path / "p.png" and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_script_rejects_unknown_config_keys(tmp_path, capsys):
+    code = _load_script().main(["--steps", "10", "--out", str(tmp_path / "x.png"), "--set", "nosuchkey=1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "nosuchkey" in err and err.rstrip().splitlines()[-1].startswith("error:")
 
 
 def test_toy_loss_is_the_documented_function():

@@ -1,4 +1,4 @@
-"""Frames per second of the synthetic renderer (``python scripts/bench_synthetic.py``).
+"""Frames per second of the synthetic renderer (``python scripts/bench.py synthetic``).
 
 Measures, for each world type: the planning time (path, world, textures), rendering alone, and
 rendering plus writing (PNG + NPY, the way :func:`generate_sequence` does it), as wall-clock and
