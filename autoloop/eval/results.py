@@ -34,6 +34,8 @@ class TrialResult:
         frames: frames given to VO; ``vo_seconds`` wall time of ``track`` + ``finish`` only;
             ``fps = frames / vo_seconds`` (None when unknown, e.g. a resumed trial without timing).
         trajectory: the TUM file of the estimate (relative to the run folder).
+        fingerprint: hash of what the result depends on (weights, configs, sequence, frames); a
+            resumed trial is kept only when it matches.
     """
 
     trial: int
@@ -46,6 +48,7 @@ class TrialResult:
     vo_seconds: float | None = None
     fps: float | None = None
     trajectory: str = ""
+    fingerprint: str = ""
 
 
 @dataclasses.dataclass

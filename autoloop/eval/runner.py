@@ -25,6 +25,7 @@ FPS counts only ``track`` + ``finish`` wall time (image reading and preprocessin
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 import traceback
@@ -160,6 +161,17 @@ def _score(trial: TrialResult, traj_path: Path, gt_path: Path, max_diff: float, 
     return result
 
 
+def _fingerprint(config: EvalConfig, vo_cfg, ds_config, name: str, frames: int) -> str:
+    """What a trial's result depends on; a resumed trial must match it (else it runs again)."""
+    weights = None
+    if config.weights is not None:
+        stat = Path(config.weights).stat()
+        weights = [str(Path(config.weights).resolve()), stat.st_size, int(stat.st_mtime)]
+    key = {"weights": weights, "oracle": config.oracle, "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config),
+           "sequence": name, "frames": frames, "root": str(Path(config.root).resolve())}
+    return hashlib.sha1(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
     seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
     folder = out / sequence_folder_name(name)
@@ -181,21 +193,24 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
         seq_result.status, seq_result.reason = "failed", f"{type(err).__name__}: {err}"
         _log(f"[{name}] failed before VO: {seq_result.reason}")
         return seq_result
-    best = None
+    fingerprint = _fingerprint(config, vo_cfg, ds_config, name, len(indices))
     for k in range(config.trials):
         seed = config.seed + k
         traj_path = folder / f"trial_{k:02d}.tum"
         record_path = folder / f"trial_{k:02d}.json"
-        trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)))
+        trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)), fingerprint=fingerprint)
         if config.resume and traj_path.is_file() and record_path.is_file():
             try:
-                trial = TrialResult(**json.loads(record_path.read_text()))
-                if trial.status == "ok":
-                    seq_result.trials.append(trial)
-                    _log(f"[{name}] trial {k}: resumed, ATE {trial.ate:.4f} m")
-                    continue
+                done = TrialResult(**json.loads(record_path.read_text()))
             except (ValueError, TypeError):
-                trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)))
+                done = None
+            if done is not None and done.status == "ok" and done.fingerprint == fingerprint and done.seed == seed:
+                seq_result.trials.append(done)
+                _log(f"[{name}] trial {k}: resumed, ATE {done.ate:.4f} m")
+                continue
+            if done is not None and done.fingerprint != fingerprint:
+                _log(f"[{name}] trial {k}: files from another configuration, running it again")
+                traj_path.unlink(missing_ok=True)
         try:
             if config.resume and traj_path.is_file():  # trajectory written, record lost: rescore only
                 trial.frames = len(indices)

@@ -78,6 +78,10 @@ def test_failed_sequences_are_reported_and_the_others_still_run(root, tmp_path, 
     assert again[good]["median_ate"] == seqs[good]["median_ate"]
     assert again["broken_image"]["status"] == "failed"
 
+    # another VO configuration: the stored trials do not match it and run again
+    status3, text3 = _run([a if a != "patches_per_frame=16" else "patches_per_frame=12" for a in argv], capsys)
+    assert text3.count("files from another configuration") == 2 and "resumed" not in text3
+
 
 def test_nan_weights_mark_the_sequence_failed(root, tmp_path, capsys):
     base, good = root
