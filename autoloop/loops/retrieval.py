@@ -44,14 +44,6 @@ class Candidates:
     def empty() -> "Candidates":
         return Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
 
-    @staticmethod
-    def concat(parts: list["Candidates"]) -> "Candidates":
-        parts = [p for p in parts if len(p)]
-        if not parts:
-            return Candidates.empty()
-        return Candidates(np.concatenate([p.i for p in parts]), np.concatenate([p.j for p in parts]),
-                          np.concatenate([p.similarity for p in parts]))
-
 
 @dataclass(frozen=True)
 class SimilarityCalibration:
