@@ -145,8 +145,15 @@ class Trainer:
         return generator
 
     # ------------------------------------------------------------------ the step
-    def train_step(self, clips: Sequence[Any]) -> dict[str, Any]:
-        """One optimiser step on this rank's ``clips``; returns the step's record (same on every rank)."""
+    def train_step(self, clips: Sequence[Any], forward_generators: Optional[Sequence[torch.Generator]] = None
+                   ) -> dict[str, Any]:
+        """One optimiser step on this rank's ``clips``; returns the step's record (same on every rank).
+
+        Args:
+            clips: ``accumulation`` clips (``draw_clips``).
+            forward_generators: the forward's random source per clip (default: seeded from the
+                clip's index in the run); pass the same seeds to repeat a forward exactly.
+        """
         cfg = self.cfg
         if len(clips) != cfg.accumulation:
             raise ValueError(f"train_step: expected {cfg.accumulation} clips (accumulation), got {len(clips)}")
@@ -164,7 +171,8 @@ class Trainer:
             last = micro == len(clips) - 1
             sync = contextlib.nullcontext() if (last or not self.world.distributed) else self.model.no_sync()
             with sync:
-                generator = self._forward_generator(self.clip_index(step, micro))
+                generator = (forward_generators[micro] if forward_generators is not None
+                             else self._forward_generator(self.clip_index(step, micro)))
                 outputs = self.model(**_to_device(clip.batch(), self.device), iterations=cfg.model.iterations,
                                      patches_per_image=cfg.model.patches_per_image,
                                      structure_only=structure_only, generator=generator)

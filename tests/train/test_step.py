@@ -1,0 +1,138 @@
+"""The training step: it learns (overfitting one clip), it skips non-finite steps without
+touching anything, and its schedule is DPVO's OneCycle."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from autoloop.train.distributed import World
+from autoloop.train.trainer import Trainer
+
+
+def _variant(cfg, **sections):
+    """``cfg`` with fields of its sections replaced: ``_variant(cfg, model={"iterations": 3})``."""
+    changes = {}
+    for name, values in sections.items():
+        if isinstance(values, dict):
+            changes[name] = dataclasses.replace(getattr(cfg, name), **values)
+        else:
+            changes[name] = values
+    return dataclasses.replace(cfg, **changes)
+
+
+@pytest.fixture(scope="module")
+def training_set(tiny_cfg):
+    from autoloop.sampling import TrainingSet
+
+    cfg = _variant(tiny_cfg, sampling={"num_frames": 6, "augment": dataclasses.replace(tiny_cfg.sampling.augment, enabled=False)})
+    return TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling), cfg
+
+
+def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set):
+    """30 steps on one fixed clip (same frames, same patches every step) from random weights:
+    after the first steps' disturbance the losses fall; the last 10 steps' mean total loss is
+    well under the first 10 steps', and the loop loss falls further still."""
+    ts, cfg = training_set
+    from autoloop.curriculum import CurriculumConfig
+
+    cfg = _variant(cfg, steps=30, model={"iterations": 3, "structure_only_steps": 0},
+                   optimizer={"schedule": "constant", "lr": 3e-4},
+                   curriculum=CurriculumConfig(kind="constant", w0=1.0, wF=1.0))
+    trainer = Trainer(cfg, World(), ts)
+    clip = ts.sample(torch.Generator().manual_seed(3))
+    assert clip.num_loop_pairs >= 1
+    records = [trainer.train_step([clip], [torch.Generator().manual_seed(5)]) for _ in range(cfg.steps)]
+    total = np.array([r["loss"] for r in records])
+    loop = np.array([r["loop"] for r in records])
+    assert all(r["skipped"] == 0 and r["w_loop"] == 1.0 for r in records)
+    assert total[-10:].mean() < 0.75 * total[:10].mean(), total
+    assert loop[-10:].mean() < 0.5 * loop[:10].mean(), loop
+
+
+def _snapshot(trainer):
+    return {
+        "weights": {k: v.clone() for k, v in trainer.module.state_dict().items()},
+        "optimizer": copy.deepcopy(trainer.optimizer.state_dict()),
+        "controller": copy.deepcopy(trainer.controller.state_dict()),
+    }
+
+
+def _equal(a, b) -> bool:
+    """Exact equality of nested containers of tensors and numbers (tensors compared in full)."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a == b or (a != a and b != b)  # NaN == NaN here
+
+
+def _assert_same(a, b):
+    for key in a["weights"]:
+        assert torch.equal(a["weights"][key], b["weights"][key]), key
+    # the moments and step counts; only param_groups' lr moves (the schedule follows the step index)
+    assert _equal(a["optimizer"]["state"], b["optimizer"]["state"])
+    assert _equal(a["controller"], b["controller"])
+
+
+def test_non_finite_loss_skips_the_step_and_touches_nothing(training_set):
+    ts, cfg = training_set
+    cfg = _variant(cfg, steps=4, model={"iterations": 3, "structure_only_steps": 0})
+    trainer = Trainer(cfg, World(), ts)
+    good = ts.sample(torch.Generator().manual_seed(1))
+    trainer.train_step([good])  # one real step: optimiser moments and agent state exist
+    before = _snapshot(trainer)
+    w_before = trainer.w_loop
+
+    bad = ts.sample(torch.Generator().manual_seed(2))
+    bad.images[1] = float("nan")  # a corrupt frame: features and with them the losses become NaN
+    record = trainer.train_step([bad])
+    assert record["skipped"] == 1 and record["skipped_total"] == 1 and record["agent_stepped"] == 0
+    assert not np.isfinite(record["loss"]) or not np.isfinite(record["grad_norm"])
+    _assert_same(before, _snapshot(trainer))
+    assert trainer.w_loop == w_before and record["next_w_loop"] == w_before
+    assert trainer.step == 2  # the step index (and with it the schedule) moves on
+
+    record = trainer.train_step([good])  # training goes on normally
+    assert record["skipped"] == 0 and record["skipped_total"] == 1 and np.isfinite(record["loss"])
+
+
+def test_schedule_is_dpvo_onecycle(tiny_cfg):
+    """lr over 3,360 steps against the closed form of OneCycle with pct_start 0.01, linear
+    annealing: from lr/25 up to lr at step 0.01·T − 1, then down to lr/25/1e4 at step T − 1."""
+    cfg = _variant(tiny_cfg, steps=3360)
+    trainer = Trainer(cfg, World())
+    lrs = []
+    for _ in range(cfg.steps):
+        lrs.append(trainer.optimizer.param_groups[0]["lr"])
+        trainer.optimizer.step()  # no gradients: parameters stay, only the schedule is walked
+        trainer.scheduler.step()
+    peak, total = 8e-5, 3360
+    start, end, top = peak / 25, peak / 25 / 1e4, 0.01 * total - 1
+    steps = np.arange(total)
+    expected = np.where(steps <= top, start + (peak - start) * steps / top,
+                        peak + (end - peak) * (steps - top) / (total - 1 - top))
+    np.testing.assert_allclose(lrs, expected, rtol=1e-9, atol=1e-15)
+    assert max(lrs) == pytest.approx(peak, rel=0.03) and lrs[-1] == pytest.approx(end)
+
+
+def test_loss_tracker_scale_ignores_zero_losses():
+    """The agent's normalisation scale is the mean of the first non-zero |L| (zeros carry no
+    scale); an earlier version counted zeros and froze the scale at (few values) / 64."""
+    from autoloop.curriculum.rewards import LossTracker
+
+    rng = np.random.default_rng(0)
+    values = np.concatenate([np.zeros(60), rng.uniform(0.5, 2.0, 200)])
+    tracker = LossTracker(alpha=0.5, reference_steps=64)
+    assert tracker.scale == 1.0
+    for v in values:
+        tracker.update(v)
+    nonzero = values[values > 0]
+    assert tracker.scale == pytest.approx(nonzero[:64].mean(), rel=1e-12)
+    assert tracker.scale > 0.5  # not 4 values / 64
