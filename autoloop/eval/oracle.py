@@ -13,7 +13,9 @@ and ground-truth parsing:
 * ``<depth_folder>/oracle_intrinsics.txt``: ``fx fy cx cy`` of the undistorted image before the crop.
 
 (In the TartanAir layout, whose depth is ``depth_left/``, both files sit in the sequence folder.)
-:func:`write_oracle_truth` writes them.
+:func:`write_oracle_truth` writes them. Without them, a sequence that ``make_synthetic.py`` wrote
+carries ``synthetic.yaml`` (the generator's config and sequence index): planning that scene again
+gives the same renderer truth (:func:`renderer_truth_from_metadata`).
 
 Then a near-zero ATE needs the reader's frame timestamps, ground-truth timestamps, ground-truth
 frame and calibration to agree with the renderer. Without those two files the oracle falls back to
@@ -23,6 +25,7 @@ that still tests VO + metric, but not the reader.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +97,50 @@ def read_stem_poses(path: Path) -> dict[str, np.ndarray]:
     return poses
 
 
+META_FILE = "synthetic.yaml"
+
+
+def _leading_number(stem: str):
+    match = re.match(r"[0-9]+(\.[0-9]+)?", stem)
+    return (0, float(match.group(0)), stem) if match else (1, 0.0, stem)
+
+
+def renderer_truth_from_metadata(sequence_folder: Path, depth_folder: str):
+    """``({image stem: (7,) pose}, [fx, fy, cx, cy])`` re-planned from the generator's ``synthetic.yaml``.
+
+    The generator records its config and sequence index; planning the scene again (no rendering)
+    gives the exact rendered camera poses and intrinsics. Frames are matched to image names by the
+    numeric order of the depth files (``<image stem>.npy``; TartanAir layout ``depth_left/<stem>_depth.npy``),
+    the order they were rendered in. None when the folder has no such metadata.
+    """
+    meta_path = Path(sequence_folder) / META_FILE
+    if not meta_path.is_file():
+        return None
+    import yaml
+
+    from autoloop.config import from_dict
+    from autoloop.data.synthetic.config import SyntheticConfig
+    from autoloop.data.synthetic.writer import plan_scene
+
+    try:
+        meta = yaml.safe_load(meta_path.read_text())
+        cfg = from_dict(SyntheticConfig, meta["config"], source=str(meta_path))
+        index = int(meta["index"])
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        raise DatasetError(f"{meta_path}: not a generator metadata file ({err})") from err
+    side = Path(sequence_folder) / depth_folder
+    if side.is_dir():
+        stems = [p.stem for p in side.glob("*.npy")]
+    else:
+        stems = [p.stem[: -len("_depth")] for p in (Path(sequence_folder) / "depth_left").glob("*_depth.npy")]
+    stems.sort(key=_leading_number)
+    scene = plan_scene(cfg, index)
+    if len(stems) != len(scene.camera_to_world):
+        raise DatasetError(f"{sequence_folder}: {len(stems)} depth maps but the generator rendered "
+                           f"{len(scene.camera_to_world)} frames ({meta_path})")
+    return dict(zip(stems, np.asarray(scene.camera_to_world, dtype=np.float64))), [float(v) for v in scene.intrinsics]
+
+
 def _nearest_rows(frame_stamps: np.ndarray, gt_stamps: np.ndarray, gt_rows: np.ndarray, max_diff: float,
                   frame_names: list[str]) -> np.ndarray:
     order = np.argsort(gt_stamps)
@@ -119,20 +166,28 @@ def oracle_truth(seq, indices: list[int], max_diff: float) -> OracleTruth:
     names = [frames[i][1].stem for i in indices]
     folder = truth_folder(seq.path, seq.config.depth_folder)
     poses_file, intr_file = folder / POSES_FILE, folder / INTRINSICS_FILE
+    top, left = seq.preprocessor.crop[0], seq.preprocessor.crop[2]
+    truth = None
     if poses_file.is_file() and intr_file.is_file():
         poses = read_stem_poses(poses_file)
-        missing = [n for n in names if n not in poses]
-        if missing:
-            raise DatasetError(f"{poses_file}: no pose for image {missing[0]} ({len(missing)} missing)")
-        rows = np.stack([poses[n] for n in names])
         values = [float(v) for v in intr_file.read_text().split() if not v.startswith("#")]
         if len(values) != 4:
             raise DatasetError(f"{intr_file}: expected 'fx fy cx cy', got {len(values)} numbers")
-        top, left = seq.preprocessor.crop[0], seq.preprocessor.crop[2]
+        truth = (poses, values, f"renderer truth in {folder}")
+    else:
+        rebuilt = renderer_truth_from_metadata(Path(seq.path), seq.config.depth_folder)
+        if rebuilt is not None:
+            truth = rebuilt + (f"renderer truth re-planned from {Path(seq.path) / META_FILE}",)
+    if truth is not None:
+        poses, values, source = truth
+        missing = [n for n in names if n not in poses]
+        if missing:
+            raise DatasetError(f"{source}: no pose for image {missing[0]} ({len(missing)} missing)")
+        rows = np.stack([poses[n] for n in names])
         intrinsics = np.array([values[0], values[1], values[2] - left, values[3] - top], dtype=np.float64)
-        return OracleTruth(depths, rows, intrinsics, source=f"renderer truth in {folder}")
-    print(f"note: {folder} has no {POSES_FILE} / {INTRINSICS_FILE}: the oracle uses the reader's own ground truth "
-          f"and intrinsics (tests VO and metric, not the reader)", flush=True)
+        return OracleTruth(depths, rows, intrinsics, source=source)
+    print(f"note: {folder} has no {POSES_FILE} / {INTRINSICS_FILE} and {seq.path} no {META_FILE}: the oracle "
+          f"uses the reader's own ground truth and intrinsics (tests VO and metric, not the reader)", flush=True)
     gt_stamps, gt_pose = seq.ground_truth()
     gt_rows = gt_pose.data.detach().cpu().double().numpy()
     frame_stamps = np.array([frames[i][0] for i in indices], dtype=np.float64)
@@ -166,6 +221,7 @@ def oracle_for_sequence(seq, indices: list[int], max_diff: float):
     from autoloop.geometry import SE3
 
     truth = oracle_truth(seq, indices, max_diff)
+    print(f"[{seq.name}] oracle truth: {truth.source}", flush=True)
     oracle_cls = true_camera_oracle_class()
     return oracle_cls(depths=torch.from_numpy(truth.depths),
                       camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),

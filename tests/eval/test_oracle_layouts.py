@@ -1,9 +1,10 @@
 """Oracle end to end on every benchmark layout: generated sequence -> reader -> VO (oracle) -> evo ATE.
 
-The oracle's truth (renderer poses and pinhole intrinsics, keyed by image name) is written next to
-the generated depth and never passes through the reader under test, so the ATE is near zero only
-when the reader's frame timestamps, ground-truth timestamps and frame, and calibration all agree
-with the renderer. Each layout also gets a deliberately wrong variant that must fail.
+The oracle's truth (renderer poses and pinhole intrinsics, keyed by image name) comes from the
+files the generator writes next to the depth (or, without them, from re-planning the scene its
+metadata describes); it never passes through the reader under test, so the ATE is near zero only when the
+reader's frame timestamps, ground-truth timestamps and frame, and calibration all agree with the
+renderer. Each layout also gets a deliberately wrong variant that must fail.
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ import numpy as np
 import pytest
 
 from autoloop.data.synthetic.config import SyntheticConfig
-from autoloop.data.synthetic.layouts import layout_calibration
 from autoloop.data.synthetic.writer import generate_sequence, plan_scene
 from autoloop.eval import EvalConfig, main as eval_main
-from autoloop.eval.oracle import truth_folder, write_oracle_truth
+from autoloop.eval.oracle import INTRINSICS_FILE, POSES_FILE, truth_folder
 
 LAYOUTS = ("kitti", "euroc", "tum", "icl-nuim", "tartanair")
 # (frames rendered, metres per frame): 60 tracked frames moving 0.2 m each after the protocol's stride
@@ -46,17 +46,22 @@ def _numeric_key(path: Path):
     return float(match.group(0)) if match else path.stem
 
 
-def _generate(root: Path, layout: str) -> tuple[Path, str, float]:
+def _config(layout: str) -> SyntheticConfig:
     width, height = SIZES[layout]
     frames, speed = MOTION[layout]
-    cfg = SyntheticConfig(layout=layout, frames=frames, width=width, height=height, world="room", path="loop",
-                          seed=3, laps=1, speed=speed)
+    return SyntheticConfig(layout=layout, frames=frames, width=width, height=height, world="room", path="loop",
+                           seed=3, laps=1, speed=speed)
+
+
+def _generate(root: Path, layout: str) -> tuple[Path, str, float]:
+    frames, _ = MOTION[layout]
+    cfg = _config(layout)
     folder = generate_sequence(root, cfg, 0)
     scene = plan_scene(cfg, 0)
     images = sorted((folder / IMAGE_FOLDERS[layout]).glob("*.png"), key=_numeric_key)
     assert len(images) == frames
-    write_oracle_truth(truth_folder(folder, "depth_autoloop"), [p.stem for p in images], scene.camera_to_world,
-                       layout_calibration(layout, width, height).intrinsics)
+    side = truth_folder(folder, "depth_autoloop")
+    assert (side / POSES_FILE).is_file() and (side / INTRINSICS_FILE).is_file()  # the generator wrote its truth
     positions = scene.camera_to_world[:, :3]
     extent = float(np.sqrt(((positions - positions.mean(0)) ** 2).sum(1).mean()))
     name = folder.name
@@ -115,6 +120,33 @@ def _evo_cli(run_dir: Path, command: str) -> float:
                    check=True, capture_output=True, timeout=120)
     with zipfile.ZipFile(run_dir / "ape.zip") as zf:
         return float(json.loads(zf.read("stats.json"))["rmse"])
+
+
+def test_truth_files_and_generator_metadata_agree(layouts, tmp_path):
+    """Both sources of the renderer truth give the same poses and intrinsics for every frame, and
+    the files hold the scene the generator planned."""
+    from autoloop.data.benchmarks import get_dataset
+    from autoloop.eval.oracle import oracle_truth
+
+    root, folder, name, extent = layouts["tum"][:4]
+    seq = get_dataset("tum", root).sequence(name)
+    indices = list(range(0, len(seq), 7))
+    from_files = oracle_truth(seq, indices, 0.01)
+    assert "renderer truth in" in from_files.source
+    side = truth_folder(folder, "depth_autoloop")
+    for f in (POSES_FILE, INTRINSICS_FILE):
+        shutil.move(side / f, tmp_path / f)
+    try:
+        from_meta = oracle_truth(seq, indices, 0.01)
+    finally:
+        for f in (POSES_FILE, INTRINSICS_FILE):
+            shutil.move(tmp_path / f, side / f)
+    assert "re-planned" in from_meta.source
+    np.testing.assert_allclose(from_files.camera_to_world, from_meta.camera_to_world, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(from_files.intrinsics, from_meta.intrinsics, rtol=0, atol=1e-9)
+    scene = plan_scene(_config("tum"), 0)
+    np.testing.assert_allclose(from_meta.camera_to_world, scene.camera_to_world[indices], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(from_meta.intrinsics, np.array(scene.intrinsics) - [0, 0, 16, 8])  # TUM crop
 
 
 def _good_run(layouts, layout):
