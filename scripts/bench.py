@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Benchmarks; each prints one JSON object.  python scripts/bench.py {kernels,train-step,loops,synthetic} [options]"""
+"""Benchmarks; each prints one JSON object.  python scripts/bench.py {kernels,train-step,vo,loops,synthetic} [options]"""
 
 import argparse
 import importlib

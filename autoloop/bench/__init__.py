@@ -3,7 +3,8 @@
 | name         | module                        | what it measures                                   |
 |--------------|-------------------------------|----------------------------------------------------|
 | kernels      | autoloop.bench.kernels        | corr / patchify / BA: extension vs reference twin  |
-| train-step   | autoloop.bench.train_step     | one training forward+backward: time, memory, FLOPs |
+| train-step   | autoloop.bench.train_step     | one training forward+backward: time, memory, FLOPs, stage breakdown |
+| vo           | autoloop.bench.vo             | streaming VO frames/s, stage breakdown, FLOPs/frame |
 | loops        | autoloop.loops.bench          | loop database vs SIFT-extraction-only time         |
 | synthetic    | autoloop.data.synthetic.bench | renderer frames per second                         |
 """
@@ -11,6 +12,7 @@
 BENCHMARKS = {
     "kernels": "autoloop.bench.kernels",
     "train-step": "autoloop.bench.train_step",
+    "vo": "autoloop.bench.vo",
     "loops": "autoloop.loops.bench",
     "synthetic": "autoloop.data.synthetic.bench",
 }

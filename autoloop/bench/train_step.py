@@ -9,7 +9,14 @@ Three measurements, printed as one JSON object:
 2. **FLOPs at that configuration**, counted with ``torch.utils.flop_counter.FlopCounterMode``
    over the whole clip (forward and backward counted separately), divided by the number of
    iterations (so the encoders, which run once per clip, are amortised).
-3. **FLOPs at DPVO's training configuration** (15 frames of 480×640, 80 patches per frame, 18
+3. **Where the time goes** (``autoloop.bench.step_profile``), at the small configuration and
+   at a mid-size CPU configuration (default 12 frames of 192×256, 32 patches per frame, 12
+   iterations): per stage (encoders, correlation, update operator, BA, losses, backward,
+   the rest of the forward) in wall and CPU seconds, and one profiled step splitting the CPU
+   time into matrix products / convolutions and everything else (target: the rest at most
+   0.5 × the products), next to the FLOP floor (the step's counted FLOPs at this machine's
+   fp32 ``torch.mm`` rate, which is measured in the same run, before and after).
+4. **FLOPs at DPVO's training configuration** (15 frames of 480×640, 80 patches per frame, 18
    iterations): the encoders counted on the ``meta`` device (no memory, no time), and ONE
    update/BA iteration counted for real on the complete 15-frame graph (18,000 edges, the
    graph of the last iterations) with random feature maps (values do not change FLOPs) and the
@@ -52,6 +59,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--patches", type=int, default=16, help="patches per frame (small configuration)")
     parser.add_argument("--iterations", type=int, default=12, help="update/BA iterations (small configuration)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed steps before the timed one")
+    parser.add_argument("--mid-frames", type=int, default=12, help="clip length of the mid-size CPU configuration")
+    parser.add_argument("--mid-height", type=int, default=192)
+    parser.add_argument("--mid-width", type=int, default=256)
+    parser.add_argument("--mid-patches", type=int, default=32)
+    parser.add_argument("--mid-iterations", type=int, default=12)
+    parser.add_argument("--skip-mid", action="store_true", help="skip the mid-size configuration")
+    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16", "auto"),
+                        help="autocast of encoders and update operator (auto: bf16 only on native-bf16 CPUs)")
     parser.add_argument("--full-frames", type=int, default=15, help="clip length of DPVO's training configuration")
     parser.add_argument("--full-height", type=int, default=480)
     parser.add_argument("--full-width", type=int, default=640)
@@ -152,9 +167,15 @@ def growth_schedule(frames: int, iterations: int, initial: int = 8) -> list[int]
 
 
 # ------------------------------------------------------------------ measurements
-def small_config(args, net, device) -> dict:
-    clip = synthetic_clip(args.frames, args.height, args.width, args.seed, device)
-    options = dict(iterations=args.iterations, patches_per_image=args.patches)
+def small_config(args, net, device, frames=None, height=None, width=None, patches=None, iterations=None,
+                 fp32_rate=None) -> dict:
+    """Time, memory, FLOPs and the stage breakdown of one step (small configuration by default)."""
+    from autoloop.bench.step_profile import matmul_share, step_breakdown
+
+    frames, height, width = frames or args.frames, height or args.height, width or args.width
+    patches, iterations = patches or args.patches, iterations or args.iterations
+    clip = synthetic_clip(frames, height, width, args.seed, device)
+    options = dict(iterations=iterations, patches_per_image=patches)
 
     def one_step(counter_forward=None, counter_backward=None):
         g = torch.Generator(device=device).manual_seed(args.seed)
@@ -169,29 +190,35 @@ def small_config(args, net, device) -> dict:
             loss.backward()
 
     rss_before = _peak_rss_mb()  # model and clip loaded, no step run yet
-    for _ in range(args.warmup):
-        one_step()
-    start = time.perf_counter()
-    one_step()
-    wall = time.perf_counter() - start
+    breakdown = step_breakdown(net, clip, options, args.seed, flow_loss, warmup=args.warmup)
+    wall = breakdown["step_wall_s"]
     peak = _peak_rss_mb()
 
     fwd, bwd = _counter(), _counter()
     one_step(fwd, bwd)
     forward, backward = fwd.get_total_flops(), bwd.get_total_flops()
-    encoder_forward, encoder_backward = encoder_flops(args.frames, args.height, args.width)
+    encoder_forward, encoder_backward = encoder_flops(frames, height, width)
+    share = matmul_share(net, clip, options, args.seed, flow_loss)
+    if fp32_rate:
+        floor = (forward + backward) / (fp32_rate * 1e9)
+        share["flop_floor_cpu_s"] = floor
+        share["flop_floor_how"] = "counted matmul/conv FLOPs of the step / fp32 torch.mm GFLOP per CPU second"
+        share["step_cpu_over_floor"] = breakdown["step_cpu_s"] / floor
     return {
-        "config": {"frames": args.frames, "height": args.height, "width": args.width,
-                   "patches_per_frame": args.patches, "iterations": args.iterations, "device": str(device),
+        "config": {"frames": frames, "height": height, "width": width, "precision": net.precision,
+                   "patches_per_frame": patches, "iterations": iterations, "device": str(device),
                    "threads": torch.get_num_threads()},
         "wall_time_s": wall,
+        "cpu_time_s": breakdown["step_cpu_s"],
+        "breakdown": breakdown,
+        "products_vs_rest": share,
         "peak_rss_mb": peak,
         "peak_rss_before_first_step_mb": rss_before,
         "peak_rss_note": "process-wide peak resident set (getrusage maxrss) after the warm-up and timed steps",
         "flops_clip": {"forward": forward, "backward": backward,
                        "encoder_forward": encoder_forward, "encoder_backward": encoder_backward},
-        "flops_per_iteration": {"forward": forward / args.iterations, "backward": backward / args.iterations,
-                                "total": (forward + backward) / args.iterations,
+        "flops_per_iteration": {"forward": forward / iterations, "backward": backward / iterations,
+                                "total": (forward + backward) / iterations,
                                 "how": "whole clip counted, divided by the iteration count (encoders amortised)"},
     }
 
@@ -255,20 +282,31 @@ def full_config(args, net) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark (see the module docstring); returns the JSON-ready result."""
+    from autoloop.bench.step_profile import mm_rate
     from autoloop.model.network import AutoLoopNet
+    from autoloop.model.precision import autocast_dtype, cpu_has_native_bf16
     from autoloop.ops._backend import backend_info
 
     torch.manual_seed(args.seed)
     device = torch.device(args.device)
-    net = AutoLoopNet().to(device).train()
+    net = AutoLoopNet(precision=args.precision).to(device).train()
+    rates_before = [mm_rate(torch.float32), mm_rate(torch.bfloat16)]
+    fp32_rate = rates_before[0]["gflops_per_cpu_second"]
     result = {
         "benchmark": "train-step",
         "backend": backend_info(),
+        "precision": {"chosen": args.precision, "autocast_dtype": str(autocast_dtype(args.precision, device)),
+                      "cpu_native_bf16": cpu_has_native_bf16()},
         "paper_flops_per_iteration": {"forward": PAPER_FORWARD, "backward": PAPER_BACKWARD, "total": PAPER_TOTAL},
         "counting": "torch.utils.flop_counter.FlopCounterMode: matmul/conv FLOPs (2 per multiply-add), "
                     "element-wise ops not counted; extension correlation by its own formula",
-        "small": small_config(args, net, device),
+        "small": small_config(args, net, device, fp32_rate=fp32_rate),
     }
+    if not args.skip_mid:
+        result["mid"] = small_config(args, net, device, args.mid_frames, args.mid_height, args.mid_width,
+                                     args.mid_patches, args.mid_iterations, fp32_rate=fp32_rate)
+    result["mm_rate_before"] = rates_before
+    result["mm_rate_after"] = [mm_rate(torch.float32), mm_rate(torch.bfloat16)]
     if not args.skip_full:
         result["full"] = full_config(args, AutoLoopNet().train())
     return result

@@ -198,5 +198,6 @@ class SoftAgg(nn.Module):
             num_groups = int(group.max().item()) + 1 if group.numel() else 0
         values, scores = fused_linear(x, self.f, self.g)  # f and g read the same x
         weights = scatter_softmax(scores, group, num_groups)
-        pooled = x.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, values * weights)
+        weighted = values * weights  # under autocast in the products' dtype, not x's
+        pooled = weighted.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, weighted)
         return self.h(pooled)[:, group]

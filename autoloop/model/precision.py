@@ -4,8 +4,9 @@
 * ``"bf16"`` / ``"fp16"``: autocast to that dtype.
 * ``"auto"``: on CUDA fp16 (as DPVO runs on GPUs); on a CPU bf16 only where it has native
   bf16 matrix units (``amx_bf16`` or ``avx512_bf16`` among the ``/proc/cpuinfo`` flags: there
-  bf16 products run several times faster than fp32), else fp32. A CPU without them emulates
-  bf16 products at a fraction of the fp32 rate, so ``auto`` never picks it there.
+  bf16 products run several times faster than fp32) AND a short timed product confirms it
+  (as ``autoloop.inference.config`` decides for the VO), else fp32. A CPU without them
+  emulates bf16 products at a fraction of the fp32 rate, so ``auto`` never picks it there.
 
 Autocast covers the encoders and the update operator only; geometry (coordinates, poses, BA)
 stays float32 or better.
@@ -14,18 +15,18 @@ stays float32 or better.
 from __future__ import annotations
 
 import functools
+import time
 from contextlib import nullcontext
 
 import torch
 
-__all__ = ["PRECISIONS", "cpu_has_native_bf16", "autocast_dtype", "autocast_context"]
+__all__ = ["PRECISIONS", "cpu_bf16_flags", "cpu_has_native_bf16", "autocast_dtype", "autocast_context"]
 
 PRECISIONS = ("fp32", "bf16", "fp16", "auto")
 _NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
-@functools.lru_cache(maxsize=None)
-def cpu_has_native_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+def cpu_bf16_flags(cpuinfo: str = "/proc/cpuinfo") -> bool:
     """Whether this CPU lists a native bf16 matrix/dot-product unit among its flags."""
     try:
         with open(cpuinfo) as handle:
@@ -36,6 +37,30 @@ def cpu_has_native_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool:
     except OSError:
         pass
     return False
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_has_native_bf16() -> bool:
+    """Native bf16 here: the flags (necessary) and bf16 products measurably faster than fp32.
+
+    A virtual machine may list the flags without enabling the AMX state; torch then emulates
+    bf16 at a fraction of the fp32 rate, so a short timed 512² product decides (once, ~0.1 s).
+    """
+    if not cpu_bf16_flags():
+        return False
+
+    def rate(dtype):
+        a = torch.randn(512, 512, generator=torch.Generator().manual_seed(0)).to(dtype)
+        torch.mm(a, a)
+        best = float("inf")
+        for _ in range(3):
+            start = time.perf_counter()
+            for _ in range(4):
+                torch.mm(a, a)
+            best = min(best, time.perf_counter() - start)
+        return 1.0 / best
+
+    return rate(torch.bfloat16) > 1.3 * rate(torch.float32)
 
 
 def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:

@@ -134,3 +134,61 @@ def test_neighbors_edge_cases():
     assert ix.tolist() == [-1] and jx.tolist() == [-1]
     with pytest.raises(ValueError, match="equal-length"):
         neighbors_reference(torch.zeros(3, dtype=torch.long), torch.zeros(2, dtype=torch.long))
+
+
+# ------------------------------------------------------------------ batched linear layers
+def test_fused_heads_equal_the_separate_modules():
+    """Update.heads batches d and w into one product: same values and parameter gradients."""
+    torch.manual_seed(3)
+    update = Update().double()
+    net = torch.randn(1, 9, 384, dtype=torch.float64)
+    delta, weight = update.heads(net)
+    torch.testing.assert_close(delta, update.d(net), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(weight, update.w(net), rtol=1e-12, atol=1e-12)
+    params = [update.d[1].weight, update.d[1].bias, update.w[1].weight, update.w[1].bias]
+    fused = torch.autograd.grad((1e3 * delta).sum() + weight.sum(), params)
+    separate = torch.autograd.grad((1e3 * update.d(net)).sum() + update.w(net).sum(), params)
+    for a, b in zip(fused, separate):  # the gradient clips still act per head
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_fused_linear_and_gated_residual_match_plain_layers():
+    from autoloop.model.blocks import fused_linear
+
+    torch.manual_seed(4)
+    a, b = torch.nn.Linear(5, 3).double(), torch.nn.Linear(5, 4).double()
+    x = torch.randn(2, 6, 5, dtype=torch.float64)
+    ya, yb = fused_linear(x, a, b)
+    torch.testing.assert_close(ya, a(x), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(yb, b(x), rtol=1e-12, atol=1e-12)
+    layer = GatedResidual(5).double()
+    expected = x + torch.sigmoid(layer.gate[0](x)) * layer.res(x)
+    torch.testing.assert_close(layer(x), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_update_with_cached_edge_index_matches_the_plain_formula():
+    """The operator with precomputed bookkeeping (EdgeIndex) against its formula written out
+    with neighbors_reference, plain indexing (−1 = last edge, masked) and the separate heads."""
+    from autoloop.model.update import EdgeIndex
+
+    torch.manual_seed(5)
+    update = Update().double()
+    E = 30
+    ii, jj, kk = torch.randint(0, 4, (E,)), torch.randint(0, 4, (E,)), torch.randint(0, 8, (E,))
+    net0 = torch.randn(1, E, 384, dtype=torch.float64)
+    inp = torch.randn(1, E, 384, dtype=torch.float64)
+    corr = torch.randn(1, E, 882, dtype=torch.float64)
+    got = update(net0, inp, corr, ii, jj, kk, edges=EdgeIndex.build(ii, jj, kk))
+
+    net = update.norm(net0 + inp + update.corr(corr))
+    prev, nxt = neighbors_reference(kk, jj)
+    assert (prev < 0).any() and (nxt < 0).any()  # the masked case is exercised
+    net = net + update.c1((prev >= 0).double().view(1, -1, 1) * net[:, prev])
+    net = net + update.c2((nxt >= 0).double().view(1, -1, 1) * net[:, nxt])
+    groups, count = group_inverse(kk)
+    net = net + update.agg_kk(net, groups, count)
+    groups, count = group_inverse(ii, jj)
+    net = net + update.agg_ij(net, groups, count)
+    net = update.gru(net)
+    for a, b in zip(got, (net, update.d(net), update.w(net))):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)

@@ -129,9 +129,20 @@ def test_bench_runs_at_a_tiny_configuration():
     parser = argparse.ArgumentParser()
     train_step.add_arguments(parser)
     args = parser.parse_args(["--frames", "4", "--height", "32", "--width", "48", "--patches", "4",
-                              "--iterations", "3", "--warmup", "0", "--skip-full"])
+                              "--iterations", "3", "--warmup", "0", "--skip-full", "--skip-mid"])
     result = train_step.run(args)
     small = result["small"]
+    # the stage breakdown covers the step: every stage ran, and the stages add up to the step
+    breakdown = small["breakdown"]
+    for clock in ("stages_wall_s", "stages_cpu_s"):
+        stages = breakdown[clock]
+        assert all(stages[k] > 0 for k in ("encoders", "correlation", "update", "ba", "losses", "backward")), stages
+        total = breakdown["step_wall_s" if clock == "stages_wall_s" else "step_cpu_s"]
+        assert abs(sum(stages.values()) - total) <= 1e-6 * max(total, 1.0)
+    share = small["products_vs_rest"]
+    assert share["products_and_convolutions_cpu_s"] > 0 and share["rest_cpu_s"] > 0
+    assert share["rest_over_products"] == share["rest_cpu_s"] / share["products_and_convolutions_cpu_s"]
+    assert result["mm_rate_before"][0]["dtype"] == "float32" and result["mm_rate_before"][0]["gflops_wall"] > 0
     assert small["wall_time_s"] > 0 and small["peak_rss_mb"] >= small["peak_rss_before_first_step_mb"] > 0
     clip = small["flops_clip"]
     assert clip["encoder_forward"] == encoder_forward_flops(4, 32, 48)[0]
