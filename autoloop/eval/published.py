@@ -109,7 +109,9 @@ def published_table(dataset: str, methods: tuple[str, ...] | None = None) -> dic
 
 _EUROC = re.compile(r"^(MH|V1|V2)_0?(\d)", re.IGNORECASE)
 _TUM = re.compile(r"freiburg1_(\w+?)(?:_validation)?$", re.IGNORECASE)
-_ICL = re.compile(r"(living_room|livingroom|lr|office_room|office|of)[-_]?(?:traj|kt)?(\d)", re.IGNORECASE)
+_ICL_LIVING = re.compile(r"^(?:living_?room_?(?:traj|kt)?|lr-?kt)(\d)", re.IGNORECASE)
+# the TUM-compatible release names the office room plainly trajK_frei_png; DPVO office_room_trajK_loop
+_ICL_OFFICE = re.compile(r"^(?:office_?room_?(?:traj|kt)?|of-?kt|traj)(\d)", re.IGNORECASE)
 _TARTAN_TEST = re.compile(r"(M[EH]\d{3})$", re.IGNORECASE)
 
 
@@ -127,9 +129,12 @@ def paper_column(dataset: str, sequence: str) -> str | None:
         m = _TUM.search(name)
         column = m.group(1).lower() if m else (name if name in bench.columns else None)
     elif dataset == "icl-nuim":
-        m = _ICL.search(name)
+        m = _ICL_LIVING.match(name)
         if m:
-            column = ("lr" if m.group(1).lower().startswith("l") else "of") + f"-kt{m.group(2)}"
+            column = f"lr-kt{m.group(1)}"
+        else:
+            m = _ICL_OFFICE.match(name)
+            column = f"of-kt{m.group(1)}" if m else None
     elif dataset == "tartanair":
         m = _TARTAN_TEST.search(name)
         column = m.group(1).upper() if m else None

@@ -40,10 +40,22 @@ def test_published_csv_matches_the_reference_sheet_counts():
     ("euroc", "V2_01_easy", "V201"), ("tum", "rgbd_dataset_freiburg1_desk2", "desk2"),
     ("tum", "rgbd_dataset_freiburg1_360", "360"), ("tum", "rgbd_dataset_freiburg2_desk", None),
     ("icl-nuim", "living_room_traj0_frei_png", "lr-kt0"), ("icl-nuim", "office_room_traj3_loop", "of-kt3"),
+    ("icl-nuim", "traj2_frei_png", "of-kt2"), ("icl-nuim", "living_room_traj1_loop", "lr-kt1"),
     ("tartanair", "MH004", "MH004"), ("tartanair", "mono/ME007", "ME007"),
     ("tartanair", "abandonedfactory/abandonedfactory/Easy/P011", None)])
 def test_paper_columns(dataset, name, column):
     assert paper_column(dataset, name) == column
+
+
+@pytest.mark.parametrize("dataset", ["kitti", "euroc", "tum", "icl-nuim", "tartanair"])
+def test_every_reader_sequence_maps_to_its_paper_column(dataset):
+    """The readers' default sequence names (TartanAir: the test split) cover the paper's columns one to one."""
+    from autoloop.data.benchmarks import DATASETS
+    from autoloop.data.benchmarks.tartanair_eval import TEST_SEQUENCES
+
+    names = TEST_SEQUENCES if dataset == "tartanair" else DATASETS[dataset].config_class().sequences
+    columns = [paper_column(dataset, n) for n in names]
+    assert sorted(columns) == sorted(BENCHMARKS[dataset].columns), dict(zip(names, columns))
 
 
 def test_median_average_and_table_layout():
