@@ -162,9 +162,11 @@ def scatter_softmax(scores: torch.Tensor, group: torch.Tensor, num_groups: int) 
     # the max only stabilises exp(); softmax does not depend on it, so it carries no gradient
     shift = scores.new_full((B, num_groups, D), float("-inf"))
     shift = shift.scatter_reduce(1, index, scores.detach(), reduce="amax", include_self=False)
-    expo = torch.exp(scores - shift.gather(1, index))
+    # index_select copies whole (D,) rows (gather with the expanded index reads the same
+    # values element by element, and its backward is a contended scatter on CPU)
+    expo = torch.exp(scores - shift.index_select(1, group))
     total = expo.new_zeros((B, num_groups, D)).index_add(1, group, expo)
-    return expo / total.gather(1, index)
+    return expo / total.index_select(1, group)
 
 
 class SoftAgg(nn.Module):
@@ -200,4 +202,4 @@ class SoftAgg(nn.Module):
         weights = scatter_softmax(scores, group, num_groups)
         weighted = values * weights  # under autocast in the products' dtype, not x's
         pooled = weighted.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, weighted)
-        return self.h(pooled)[:, group]
+        return self.h(pooled).index_select(1, group)

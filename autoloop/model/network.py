@@ -320,7 +320,8 @@ class AutoLoopNet(DPVONet):
         coords, _ = reproject(state.poses, state.patches, state.intrinsics, ii, jj, kk)
         corr = state.corr_fn(kk, jj, coords.permute(0, 1, 4, 2, 3), state.generator)
         with autocast_context(self.precision, state.net.device):
-            net, delta, weight = self.update(state.net, state.imap[:, kk], corr, ii, jj, kk, edges=state.edges())
+            net, delta, weight = self.update(state.net, state.imap.index_select(1, kk), corr, ii, jj, kk,
+                                            edges=state.edges())
         dtype = state.net.dtype  # the carried state and BA's inputs stay float32
         state.net, delta, weight = net.to(dtype), delta.to(dtype), weight.to(dtype)
         targets = coords[:, :, centre, centre] + delta

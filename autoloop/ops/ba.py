@@ -162,7 +162,7 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
                        t0, t1, *, lmbda, ep, bounds, max_residual, depth_update, structure_only):
     """One Gauss–Newton update (see :func:`ba_reference`)."""
     dtype = poses.dtype
-    kk = patch_ids[patch_of_edge]
+    kk = patch_ids.index_select(0, patch_of_edge)  # index_select: far cheaper than [] on CPU
     c = patches.shape[-1] // 2
     centres = patches[None, :, :, c:c + 1, c:c + 1]  # only the centre pixel enters BA
     proj, in_front, jac_i, jac_j, jac_z = transform_patches(
@@ -172,7 +172,8 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
 
     residual = targets - proj
     if bounds is None:
-        cx, cy = intrinsics[jj, 2], intrinsics[jj, 3]
+        box = intrinsics.index_select(0, jj)
+        cx, cy = box[:, 2], box[:, 3]
         xmin = ymin = -BOUNDS_MARGIN
         xmax, ymax = 2 * cx + BOUNDS_MARGIN, 2 * cy + BOUNDS_MARGIN
     else:
@@ -257,12 +258,13 @@ def _scatter_sum(rows: int, index: torch.Tensor, values: torch.Tensor) -> torch.
 
 def _update_depths(patches: torch.Tensor, patch_ids: torch.Tensor, delta_z: torch.Tensor, rule: str) -> torch.Tensor:
     """Add ``delta_z`` (m,) to every pixel's inverse depth of patches ``patch_ids`` and bound it."""
-    depth = patches[patch_ids, 2] + delta_z[:, None, None]  # (m, P, P)
+    seen = patches.index_select(0, patch_ids)
+    depth = seen[:, 2] + delta_z[:, None, None]  # (m, P, P)
     if rule == "clamp":
         depth = depth.clamp(1e-3, 10.0)
     else:
         depth = torch.where(depth > 20.0, torch.ones_like(depth), depth).clamp(min=1e-4)
-    moved = torch.cat([patches[patch_ids, :2], depth[:, None]], dim=1)
+    moved = torch.cat([seen[:, :2], depth[:, None]], dim=1)
     return patches.index_copy(0, patch_ids, moved)
 
 
