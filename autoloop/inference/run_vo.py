@@ -196,8 +196,6 @@ def _oracle(cfg: RunVOConfig, source: FrameSource, preprocessor):
 
     from autoloop.data.tartanair import TartanAirSequence
     from autoloop.geometry import SE3
-    from autoloop.inference import OracleUpdate
-
     if source.frame_paths is None:
         raise DatasetError("--oracle needs --images to name a TartanAir-layout sequence folder, not a video")
     seq = TartanAirSequence(cfg.images)
@@ -207,8 +205,18 @@ def _oracle(cfg: RunVOConfig, source: FrameSource, preprocessor):
     rows = [index[p.name] for p in source.frame_paths]
     depths = np.stack([preprocessor.crop_array(seq.load_depth(i)) for i in rows]).astype(np.float32)
     poses = SE3(torch.from_numpy(seq.camera_to_world_np[rows].copy()).float())
-    oracle = OracleUpdate(depths=torch.from_numpy(depths), camera_to_world=poses,
-                          intrinsics=torch.as_tensor(preprocessor.intrinsics, dtype=torch.float32))
+    # the oracle moves patches as the pixels truly move: with the sequence's own camera (the
+    # generator's oracle_intrinsics.txt, else intrinsics.txt / TartanAir's default), so a wrong
+    # --calib shows up as a bad ATE instead of being agreed with
+    from autoloop.eval.oracle import INTRINSICS_FILE, true_camera_oracle_class
+
+    truth_file = Path(cfg.images) / INTRINSICS_FILE
+    if truth_file.is_file():
+        true_k = [float(v) for v in truth_file.read_text().split()][:4]
+    else:
+        true_k = list(seq.intrinsics)
+    oracle = true_camera_oracle_class()(depths=torch.from_numpy(depths), camera_to_world=poses,
+                                        intrinsics=torch.as_tensor(true_k, dtype=torch.float32))
     return oracle, seq, rows
 
 
