@@ -101,11 +101,11 @@ class VOConfig:
         if self.feature_memory < self.removal_window + 1:
             raise ValueError(f"VOConfig.feature_memory ({self.feature_memory}) must be at least "
                              f"removal_window + 1 ({self.removal_window + 1})")
-        if self.removal_window < self.init_frames - 1:
-            # upstream then finds edges older than the window during the initial rounds and runs
-            # its global BA (a DPV-SLAM feature) over stored inactive edges; plain VO has none
-            raise ValueError(f"VOConfig.removal_window ({self.removal_window}) must be at least init_frames - 1 "
-                             f"({self.init_frames - 1})")
+        if self.removal_window < self.init_frames:
+            # upstream then still holds edges older than the window at the first update after
+            # initialisation and runs its global BA (a DPV-SLAM feature); plain VO has none
+            raise ValueError(f"VOConfig.removal_window ({self.removal_window}) must be at least init_frames "
+                             f"({self.init_frames})")
         if self.buffer_size <= self.init_frames:
             raise ValueError(f"VOConfig.buffer_size ({self.buffer_size}) must exceed init_frames")
         if not 0.0 <= self.keyframe_flow_beta <= 1.0:

@@ -66,7 +66,7 @@ def test_network_run_is_seeded_and_complete(tmp_path):
     with torch.no_grad():  # random weights give tiny flows; scale the flow head so frames pass the probe
         net.update.d[1].weight.mul_(30.0)
         net.update.d[1].bias.mul_(30.0)
-    cfg = small_config(patch_lifetime=5, removal_window=7, optimization_window=4, feature_memory=13)
+    cfg = small_config(patch_lifetime=5, removal_window=8, optimization_window=4, feature_memory=13)
     seq = frames(14)
     intrinsics = (60.0, 60.0, 48.0, 32.0)
     a = run(seq, net, cfg, intrinsics, seed=5)
