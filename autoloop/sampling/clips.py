@@ -139,7 +139,8 @@ def load_clip(sequence: TartanAirSequence, frame_ids: Sequence[int],
             raise ValueError("load_clip: augmentation needs a torch.Generator")
         from autoloop.sampling.augment import augment_clip
 
-        image_t, inverse_depth, intrinsics, record = augment_clip(image_t, inverse_depth, intrinsics, augment, generator)
+        image_t, inverse_depth, intrinsics, record = augment_clip(image_t, inverse_depth, intrinsics, augment,
+                                                                  generator)
     scale = 0.7 * float(np.quantile(inverse_depth.double().numpy(), 0.98))
 
     camera_to_world[:, :3] *= scale / DEPTH_SCALE

@@ -137,3 +137,15 @@ def test_graph_cache_dir_for_read_only_data(scenes, tmp_path):
     seq = TartanAirSequence(sequence_folder(scenes, "room"))
     load_frame_graph(seq, cfg)
     assert len(list((tmp_path / "cache").glob("*" + CACHE_NAME))) == 1
+
+
+def test_grid_inverse_depth_rules():
+    """Sub-sampling at [s/2::s], ÷ DEPTH_SCALE, non-finite -> 1, < 0.01 -> the grid mean, inverted."""
+    from autoloop.sampling.frame_graph import graph_inverse_depth
+
+    depth = np.full((8, 8), 10.0, dtype=np.float32)
+    depth[2, 2], depth[2, 6], depth[6, 2] = np.inf, np.nan, 0.02  # grid points of stride 4 sit at 2 and 6
+    grid = graph_inverse_depth(depth, 4)
+    scaled = np.array([[1.0, 1.0], [0.004, 2.0]])  # 10/5 = 2, inf and NaN -> 1, 0.02/5 < 0.01
+    scaled[1, 0] = scaled.mean()
+    np.testing.assert_allclose(grid, 1.0 / scaled)
