@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from autoloop.data.synthetic import SyntheticConfig, generate
 from autoloop.data.tartanair import DEPTH_SCALE, TartanAirSequence
-from autoloop.sampling.clips import legacy_loop_clip_frames, load_clip
+from autoloop.sampling.clips import legacy_loop_clip_frames, load_clip, sample_loop_clip
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +56,18 @@ def test_clip_units_follow_dpvo(sequence):
     P = [clip.world_to_camera[k].inv().matrix().numpy() for k in (1, 4)]
     np.testing.assert_allclose(clip.loop_relative_gt[0].matrix().numpy(), np.linalg.inv(P[0]) @ P[1], atol=1e-9)
     assert clip.images.shape == (6, 3, 48, 64) and clip.images.max() <= 255
+
+
+def test_demo_sampler_gives_a_loop_clip_in_clip_units(sequence):
+    from autoloop.loops.database import LoopPair
+
+    T_a, T_b = _matrix(sequence.camera_to_world_np[2]), _matrix(sequence.camera_to_world_np[14])
+    rel = np.linalg.inv(T_a) @ T_b
+    row = np.concatenate([rel[:3, 3], Rotation.from_matrix(rel[:3, :3]).as_quat()])
+    pair = LoopPair("s", 2, 14, 0.9, 40, 0.5, 80, None, row, 0.9, 0.9)
+    clip = sample_loop_clip(sequence, [pair], num_frames=6, generator=np.random.default_rng(0))
+    assert clip.is_loop_clip and clip.frame_ids == [2, 3, 4, 14, 15, 16] and clip.loop_pairs.tolist() == [[0, 3]]
+    # the metric pose is kept; the clip-unit view is the scaled one
+    np.testing.assert_allclose(clip.loop_relative_metric.data[0, :3].numpy(), row[:3], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(clip.loop_relative_gt.data[0, :3].numpy(), row[:3] * clip.metric_to_clip,
+                               rtol=1e-5, atol=1e-6)
