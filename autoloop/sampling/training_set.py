@@ -2,8 +2,8 @@
 
 ``TrainingSet.build`` checks everything before training starts and raises :class:`DataError`
 naming the problem: a database built from other data (a sequence with pairs missing from the
-roots, or with another frame count), a sequence without depth, malformed poses, no usable
-pair at all. ``sample(generator)`` draws one clip with every random choice (loop or plain
+roots, or with another frame count, image size or intrinsics), a sequence without depth,
+malformed poses, a truncated image or unreadable depth map, no usable pair at all. ``sample(generator)`` draws one clip with every random choice (loop or plain
 clip, which pair or start frame, the walk, the augmentation) from that generator, so a run
 resumed with the generator's saved state draws the same clips.
 
@@ -135,7 +135,7 @@ class TrainingSet:
     # ------------------------------------------------------------------ building
     @classmethod
     def build(cls, roots: Sequence[str | Path], loops_db: str | Path, config: SamplingConfig, rank: int = 0,
-              world_size: int = 1, progress: bool = False) -> "TrainingSet":
+              world_size: int = 1, progress: bool = True) -> "TrainingSet":
         """Find the sequences, match and filter the database's pairs, compute or load frame graphs.
 
         Args:
@@ -145,7 +145,7 @@ class TrainingSet:
             rank, world_size: with ``torch.distributed`` initialised, each rank computes the
                 uncached frame graphs of its share of the sequences, then all ranks wait
                 and read the caches.
-            progress: tqdm bar over the frame graphs.
+            progress: tqdm bar over the frame graphs (rank 0, only on a terminal).
 
         Raises:
             DataError: see the module docstring.
@@ -276,7 +276,7 @@ class TrainingSet:
         if progress and rank == 0:
             from tqdm import tqdm
 
-            items = tqdm(used, desc="frame graphs", unit="seq")
+            items = tqdm(used, desc="frame graphs", unit="seq", disable=None)  # None: off when not a tty
         for s in items:
             s.graph = load_frame_graph(s.sequence, config)
 
