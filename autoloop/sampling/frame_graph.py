@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -280,8 +281,8 @@ class FrameGraph:
                     return None
                 return cls(int(data["num_frames"]), data["indptr"].astype(np.int64), data["neighbours"],
                            data["distances"], str(data["key"]))
-        except (OSError, ValueError, KeyError):
-            return None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            return None  # unreadable or truncated: recompute
 
 
 def _grid_settings(sequence: TartanAirSequence, config: SamplingConfig) -> dict:

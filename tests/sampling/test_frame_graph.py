@@ -126,10 +126,12 @@ def test_cache_is_written_reused_and_invalidated(scenes, tmp_path):
     assert changed.key != graph.key
     assert not np.array_equal(changed.row(3)[1], graph.row(3)[1]) or len(changed.row(3)[1]) != len(graph.row(3)[1])
 
-    # a corrupt cache is recomputed, not trusted
-    cache.write_bytes(b"not an npz")
-    rebuilt = load_frame_graph(TartanAirSequence(folder), cfg)
-    np.testing.assert_array_equal(rebuilt.distances, changed.distances)
+    # a corrupt or truncated cache is recomputed, not trusted
+    good = cache.read_bytes()
+    for bad in (b"not an npz", good[: len(good) // 2]):
+        cache.write_bytes(bad)
+        rebuilt = load_frame_graph(TartanAirSequence(folder), cfg)
+        np.testing.assert_array_equal(rebuilt.distances, changed.distances)
 
 
 def test_graph_cache_dir_for_read_only_data(scenes, tmp_path):
