@@ -12,7 +12,8 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-KERNEL_TESTS = "tests/ops/test_neighbors.py"  # small, and every kernel test in it needs autoloop._C
+KERNEL_TESTS = "tests/ops/test_neighbors.py"  # small, and its kernel tests need autoloop._C
+ONE_KERNEL_TEST = ("-k", "opcheck")  # test_opcheck: marked as needing the extension
 
 
 def run_pytest(*args, quiet=True, **env):
@@ -29,7 +30,7 @@ def last_line(output: str) -> str:
 
 @pytest.mark.parametrize("strict_env", [{"CI": "true"}, {"AUTOLOOP_STRICT": "1"}])
 def test_strict_mode_fails_kernel_tests_without_the_extension(strict_env):
-    code, out = run_pytest(KERNEL_TESTS, AUTOLOOP_DISABLE_EXT="1", **strict_env)
+    code, out = run_pytest(KERNEL_TESTS, *ONE_KERNEL_TEST, AUTOLOOP_DISABLE_EXT="1", **strict_env)
     assert code == 1, out
     assert "skipped in strict mode" in out and "autoloop._C is not built" in out
     line = last_line(out)
@@ -38,7 +39,7 @@ def test_strict_mode_fails_kernel_tests_without_the_extension(strict_env):
 
 
 def test_developer_mode_may_skip_but_says_so():
-    code, out = run_pytest(KERNEL_TESTS, quiet=False, AUTOLOOP_DISABLE_EXT="1")
+    code, out = run_pytest(KERNEL_TESTS, *ONE_KERNEL_TEST, quiet=False, AUTOLOOP_DISABLE_EXT="1")
     assert code == 0, out
     assert "kernel tests will be skipped (a developer run" in out  # the header says it up front
     line = last_line(out)
@@ -48,7 +49,7 @@ def test_developer_mode_may_skip_but_says_so():
 
 
 def test_strict_run_with_the_extension_reports_it():
-    code, out = run_pytest(KERNEL_TESTS, "-k", "opcheck", CI="true")
+    code, out = run_pytest(KERNEL_TESTS, *ONE_KERNEL_TEST, CI="true")
     assert code == 0, out
     line = last_line(out)
     assert line.startswith("autoloop tests: extension loaded") and "; 0 skipped;" in line, line
@@ -61,9 +62,9 @@ def test_no_collected_test_is_a_failure_in_strict_mode():
     assert code == 5
 
 
-@pytest.mark.parametrize("choice", ["cuda", "all"])
+@pytest.mark.parametrize("choice", ["cuda"])  # "all" takes the same path in conftest.pytest_configure
 def test_device_cuda_without_a_gpu_is_an_error(choice):
-    code, out = run_pytest(KERNEL_TESTS, "-k", "opcheck", "--device", choice)
+    code, out = run_pytest(KERNEL_TESTS, *ONE_KERNEL_TEST, "--device", choice)
     if torch.cuda.is_available():
         assert code == 0 and "CUDA run: yes" in last_line(out), out
     else:

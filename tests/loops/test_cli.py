@@ -146,5 +146,4 @@ def test_truncated_png_is_one_line_naming_the_frame(tiny_scenes, tiny_overrides,
     errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and r.stderr.rstrip().endswith(errors[0])  # one line, and the last one
     assert str(victim) in errors[0] and f"frame {frame} of sequence seq" in errors[0] and "--skip-bad" in errors[0]
-    ok = _cli("--root", str(root), "--out", str(tmp_path / "t.db"), "--no-progress", "--skip-bad", *sets)
-    assert ok.returncode == 0, ok.stderr
+    # (--skip-bad itself: test_bad_image_stops_or_is_skipped_and_poseless_sequence)
