@@ -22,15 +22,17 @@ STEPS = 3360  # the paper's fine-tuning budget
 TAIL = 500
 
 
-def _settle(toy, w0, wF, seed):
-    ctrl = LoopWeightController(w0=w0, wF=wF, seed=seed)
+def _settle(toy, w0, wF, seed, reward="loop_ema", total=None):
+    """The w_loop trace over STEPS; ``total(w, loop_loss)`` feeds the total loss when given."""
+    ctrl = LoopWeightController(w0=w0, wF=wF, seed=seed, reward=reward)
     rng = np.random.default_rng(1000 + seed)
     trace = np.empty(STEPS)
     state = {}
     for step in range(STEPS):
         w = ctrl.weight
         trace[step] = w
-        ctrl.step(toy(w, step / STEPS, rng, state), (step + 1) / STEPS)
+        loop = toy(w, step / STEPS, rng, state)
+        ctrl.step(loop, (step + 1) / STEPS, total_loss=None if total is None else total(w, loop))
     assert ctrl.skipped == 0 and ctrl.updates > 0
     return trace
 
@@ -127,15 +129,8 @@ def test_monotone_loop_loss_with_total_loss_reward_keeps_the_weight_low():
     """The 'total_ema' reward sees w_loop * L_loop inside the total: with the loop loss above and
     flow + pose terms that grow with w (0.2 + 10 (0.02 + 0.05 w^2)), the total is smallest at w0 on
     [0.1, 1], and the agent settles there (measured 0.140)."""
-    toy = monotone()
-    ctrl = LoopWeightController(w0=0.1, wF=1.0, seed=112, reward="total_ema")
-    rng = np.random.default_rng(119)
-    trace = np.empty(STEPS)
-    for step in range(STEPS):
-        w = ctrl.weight
-        trace[step] = w
-        loop = toy(w, step / STEPS, rng, {})
-        ctrl.step(loop, (step + 1) / STEPS, total_loss=0.2 + 10 * (0.02 + 0.05 * w * w) + w * loop)
+    trace = _settle(monotone(), 0.1, 1.0, seed=112, reward="total_ema",
+                    total=lambda w, loop: 0.2 + 10 * (0.02 + 0.05 * w * w) + w * loop)
     weights = np.linspace(0.1, 1.0, 91)
     totals = 0.2 + 10 * (0.02 + 0.05 * weights ** 2) + weights * (0.2 + 0.6 * np.exp(-2.5 * weights))
     assert weights[np.argmin(totals)] == pytest.approx(0.1)  # the toy's optimum, independently
