@@ -73,10 +73,11 @@ def setup(device_spec: str = "auto", timeout_s: float = 1800.0) -> World:
     return World(rank, world_size, local_rank, device, True)
 
 
-def teardown(world: World) -> None:
+def teardown(world: World, barrier: bool = True) -> None:
     """Leave the process group (after a final barrier, so no rank exits while others still reduce)."""
     if world.distributed and dist.is_initialized():
-        dist.barrier()
+        if barrier:
+            dist.barrier()
         dist.destroy_process_group()
 
 

@@ -80,9 +80,12 @@ def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None) -> di
     """
     world = setup(cfg.model.device)
     try:
-        return _run(cfg, world, resume, training_set)
-    finally:
-        teardown(world)
+        summary = _run(cfg, world, resume, training_set)
+    except BaseException:
+        teardown(world, barrier=False)  # other ranks may be gone: no final barrier
+        raise
+    teardown(world)
+    return summary
 
 
 def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dict:

@@ -37,3 +37,16 @@ def tiny_cfg(train_data, tmp_path_factory):
     cfg = load_train_config(TINY_CONFIG, TEST_SETS)
     return dataclasses.replace(cfg, data_roots=[train_data["root"]], loops_db=train_data["db"],
                                out=tmp_path_factory.mktemp("tiny_run"))
+
+
+@pytest.fixture
+def one_thread():
+    """One intra-op thread for in-process training steps. Test subprocesses (and the ranks)
+    run with one too: the forward's float rounding depends on it (two threads changed a
+    gradient norm by 2e-4), and on a busy 2-core machine two threads are several times slower."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

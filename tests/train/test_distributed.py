@@ -53,16 +53,6 @@ def _first_gradient(optimizer_state, names, beta1=0.9):
     return {name: state[index]["exp_avg"] / (1.0 - beta1) for index, name in enumerate(names)}
 
 
-@pytest.fixture
-def one_thread():
-    """The ranks ran with one intra-op thread; the forward's float rounding depends on it
-    (two threads changed the gradient norm here by 2e-4), so the references use one too."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def test_two_gloo_ranks_agree_and_equal_the_single_process_step(ddp_run, tiny_cfg, one_thread):
     import json
 

@@ -33,7 +33,7 @@ def training_set(tiny_cfg):
     return TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling), cfg
 
 
-def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set):
+def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set, one_thread):
     """30 steps on one fixed clip (same frames, same patches every step) from random weights:
     after the first steps' disturbance the losses fall; the last 10 steps' mean total loss is
     well under the first 10 steps', and the loop loss falls further still."""
@@ -81,7 +81,7 @@ def _assert_same(a, b):
     assert _equal(a["controller"], b["controller"])
 
 
-def test_non_finite_loss_skips_the_step_and_touches_nothing(training_set):
+def test_non_finite_loss_skips_the_step_and_touches_nothing(training_set, one_thread):
     ts, cfg = training_set
     cfg = _variant(cfg, steps=4, model={"iterations": 3, "structure_only_steps": 0})
     trainer = Trainer(cfg, World(), ts)

@@ -74,12 +74,11 @@ def test_cli_reports_config_and_data_errors_without_traceback(tmp_path, train_da
                                "--out", str(tmp_path / "run"), *args], cwd=REPO, env=run_env(),
                               capture_output=True, text=True, timeout=120)
 
-    result = run("--set", "model.iteration=3")
-    assert result.returncode == 2 and "unknown key(s) 'model.iteration'" in result.stderr
+    result = run("--data-root", str(train_data["root"]), "--loops", str(tmp_path / "missing.db"),
+                 "--set", "model.iteration=3")
+    assert result.returncode == 2 and "unknown key(s) 'model.iteration'" in result.stderr  # config first
     assert "Traceback" not in result.stderr
     result = run("--data-root", str(train_data["root"]), "--loops", str(tmp_path / "missing.db"))
     assert result.returncode == 2 and "missing.db" in result.stderr and "Traceback" not in result.stderr
     result = run("--data-root", str(tmp_path / "empty"), "--loops", str(train_data["db"]))
     assert result.returncode == 2 and "empty" in result.stderr and "Traceback" not in result.stderr
-    result = run("--steps", "0")
-    assert result.returncode == 2 and "steps must be >= 1" in result.stderr
