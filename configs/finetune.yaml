@@ -16,12 +16,32 @@ force_resume: false  # resume although config/data differ from the checkpoint's;
 curriculum_file: curriculum.yaml
 curriculum: {}       # e.g. {kind: constant, w0: 0.5}; see configs/curriculum.yaml for every key
 
-sampling:            # the clip sampler (autoloop.sampling.SamplingConfig; every key documented there)
-  num_frames: 15       # frames per clip (DPVO: 15)
-  loop_clip_share: 0.75  # share of loop clips; the rest are plain DPVO clips without loop loss
-  min_gt_overlap: 0.5   # train only on pairs whose ground-truth overlap is >= this (null: every pair)
+sampling:            # the clip sampler (autoloop.sampling.SamplingConfig)
+  num_frames: 15              # frames per clip (DPVO 15); a loop clip puts num_frames//2 around a, the rest around b (>= 6)
+  loop_clip_share: 0.75       # share of loop clips (>= 1 database pair, loop loss); the rest are plain DPVO clips without loop loss
+  exclude_dpvo_test: true     # exclude DPVO's 32 held-out TartanAir test trajectories (path suffix scene/scene/Easy/P011 ...)
+  exclude: []                 # more sequences to exclude, as path suffixes or names under a root
+  min_gt_overlap: 0.5         # keep only pairs whose stored ground-truth overlap is >= this (null: no overlap filter)
+  allow_missing_sequences: false  # false: a database sequence missing from the data (or with another frame count / intrinsics) is an error
+  walk_min_flow: 10.0         # DPVO walk band, lower end: mean induced flow in px at 640x480 (scaled with the image size)
+  walk_max_flow: 75.0         # DPVO walk band, upper end (px at 640x480)
+  plain_start_margin: 65      # plain clips start at a frame i < N - 65 (DPVO); first half for shorter sequences
+  graph_stride: 16            # frame-graph depth grid stride at 640x480 (DPVO 16: a 30x40 grid), scaled with the image size
+  graph_max_flow: 1600.0      # per-point flow clamp, full-res px at 640x480 (DPVO 100 grid px x 16)
+  graph_min_valid: 0.7        # a pair is infinitely far when < 70 % of its grid points project in front of the camera
+  graph_max_distance: 256.0   # pairs farther than this (px at 640x480, DPVO 256) are not stored in the graph cache
+  graph_cache_dir: null       # null: cache beside the data (<sequence>/.autoloop_frame_graph.npz); or a folder for read-only data
   augment:
-    enabled: true       # DPVO's colour jitter / grayscale / invert / zoom, seeded from the clip's generator
+    enabled: true             # DPVO's augmentation on/off
+    color_prob: 0.5           # probability of the shared colour branch (jitter, grayscale, invert) per clip
+    brightness: 0.4           # brightness factor ~ U(1 - 0.4, 1 + 0.4)
+    contrast: 0.4             # contrast factor ~ U(0.6, 1.4), blended with the clip's mean gray
+    saturation: 0.4           # saturation factor ~ U(0.6, 1.4)
+    hue: 0.0637               # hue shift ~ U(-h, h) turns (DPVO 0.2 / 3.14)
+    grayscale_prob: 0.1       # inside the colour branch: probability of grayscale
+    invert_prob: 0.1          # inside the colour branch: probability of inverting (255 - x)
+    zoom_prob: 0.8            # probability of a zoom per clip
+    max_zoom_log2: 0.5        # zoom factor 2^U(0, 0.5), then a centre crop back to the input size
 
 model:
   iterations: 18             # update/BA iterations per clip (DPVO: 18)
