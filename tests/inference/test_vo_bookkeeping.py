@@ -97,13 +97,14 @@ def test_edge_lists_after_removing_keyframes():
 
 
 def test_removal_window_drops_old_patches():
-    vo = tiny_vo(removal_window=2, feature_memory=8)
-    for t in range(4):
+    vo = tiny_vo(removal_window=3, keyframe_thresh=0.0)  # no keyframe removal; window of 3 keyframes
+    for t in range(3):
         vo.track(float(t), frame())
-    # after removing keyframe 2 (n = 3), patches of keyframes < 3 - 2 = 1 lose their edges
-    assert edges(vo) == [(1, 0), (1, 1), (1, 2), (2, 1), (2, 2)]
-    vo.track(4.0, frame())
-    assert edges(vo) == [(1, 0), (1, 1), (1, 2), (2, 1), (2, 2)]
+    vo.track(3.0, frame())  # n = 4: the edges of patches of keyframes < 4 - 3 = 1 go
+    assert edges(vo) == [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (1, 3), (2, 3), (3, 1), (3, 2), (3, 3)]
+    vo.track(4.0, frame())  # n = 5: new edges appended, then patch 1's edges go
+    assert edges(vo) == [(2, 0), (2, 1), (2, 2), (2, 3), (3, 1), (3, 2), (3, 3), (2, 4), (3, 4), (4, 2), (4, 3),
+                         (4, 4)]
 
 
 def test_removed_frames_are_chained_back_into_the_trajectory():
@@ -167,3 +168,5 @@ def test_config_loads_and_rejects_unknown_keys(tmp_path):
     bad.write_text("patches_per_frme: 10\n")
     with pytest.raises(ConfigError, match="patches_per_frme"):
         load_config(VOConfig, bad)
+    with pytest.raises(ConfigError, match="removal_window"):  # upstream would need its global BA here
+        load_config(VOConfig, "configs/vo/default.yaml", ["removal_window=7"])
