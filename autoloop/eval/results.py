@@ -77,8 +77,8 @@ class SequenceResult:
 
     @property
     def fps(self) -> float | None:
-        """Mean frames/s over the timed trials."""
-        values = [t.fps for t in self.trials if t.status == "ok" and t.fps is not None]
+        """Mean frames/s over the timed trials (also those whose VO ran but whose scoring failed)."""
+        values = [t.fps for t in self.trials if t.fps is not None]
         return float(sum(values) / len(values)) if values else None
 
     def finalize(self) -> None:
