@@ -21,7 +21,12 @@ from autoloop.utils.io import atomic_write_text
 
 __all__ = ["RECORD_KEYS", "TENSORBOARD_TAGS", "MetricsLog", "read_metrics"]
 
-#: keys of every metrics.jsonl record (agent keys are null on steps the agent did not act)
+#: keys of every metrics.jsonl record. ``loss``, ``flow``, ``pose``: means over the step's clips
+#: (all ranks); ``loop``: mean over the clips whose loop loss was computed (``loop_clips``; 0
+#: when none, and during the structure-only warm-up); ``w_loop``: the weight applied in this
+#: step, ``next_w_loop``: the one for the next; ``lr``: the learning rate of this step;
+#: ``grad_norm``: before clipping; ``loop_pairs_per_clip``: what the clips held; the agent keys
+#: (``action`` .. ``q_value``) are null on steps the agent did not act (``agent_stepped`` 0).
 RECORD_KEYS = (
     "step", "loss", "flow", "pose", "loop", "w_loop", "next_w_loop", "lr", "grad_norm", "skipped",
     "skipped_total", "structure_only", "clips", "loop_clips", "loop_pairs_per_clip", "agent_stepped",

@@ -190,7 +190,7 @@ class Trainer:
             if not all(math.isfinite(v) for v in values):
                 nonfinite += 1
             flow, pose, total = flow + values[0], pose + values[1], total + values[2]
-            pairs += terms.num_loop_pairs
+            pairs += int(clip.loop_pairs.shape[0])  # what the data held (also during the warm-up)
             if terms.num_loop_pairs > 0:
                 loop_clips += 1
                 loop_sum += values[3]
