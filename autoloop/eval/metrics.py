@@ -115,7 +115,8 @@ def ate(estimate, reference, max_diff: float = 0.01, align: bool = True, correct
     spread = float(np.ptp(est.positions_xyz, axis=0).max())
     if (align or correct_scale) and spread < 1e-9:
         raise EvaluationFailure(f"the estimated trajectory does not move (all {est.num_poses} associated positions "
-                                f"within {spread:.1e}): VO produced no motion, nothing to align")
+                                f"within {spread:.1e}): VO produced no motion, nothing to align (e.g. it never "
+                                f"initialised: DPVO skips frames whose probe flow is < 2 px, as random weights give)")
     est = copy.deepcopy(est)
     scale = 1.0
     if align or correct_scale:
