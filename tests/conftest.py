@@ -3,9 +3,10 @@
 * ``--device cpu|cuda|all`` (default cpu) parametrises every test that takes the ``device``
   fixture. ``cuda`` or ``all`` without a visible GPU is a usage error, never a silent CPU run.
 * Strict mode (``CI=true`` or ``AUTOLOOP_STRICT=1``; ``make test`` and ``.ci/run`` set it):
-  a skipped test is a failure (so a missing ``autoloop._C`` fails every kernel test instead of
-  skipping it), and a run that collects no test fails. Outside strict mode a developer may run
-  without the extension; the header and the summary line say so.
+  a skipped test (or a test module skipped at import) is a failure, so a missing ``autoloop._C``
+  fails every kernel test instead of skipping it; a run that collects no test fails too.
+  Outside strict mode a developer may run without the extension; the header and the summary
+  line say so.
 * Every run ends with one ``autoloop tests:`` line: extension loaded or not, CUDA run or not,
   how many tests were skipped and why.
 * Data files live in ``tests/fixtures/`` (provenance in its README.md); nothing outside the
@@ -30,6 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "tests" / "fixtures"
 
 _TRUE = ("1", "true", "yes", "on")
+_STRICT = [False]  # set in pytest_configure; read by hooks that get no config
+_STRICT_MODULE_SKIPS: list[str] = []  # modules skipped at collection in strict mode
 
 
 def strict_mode() -> bool:
@@ -50,7 +53,7 @@ def pytest_configure(config):
             f"--device {choice}: no CUDA device is visible to torch {torch.__version__} "
             f"(torch.version.cuda={torch.version.cuda}); refusing to run the CUDA tests on CPU"
         )
-    config._autoloop_strict = strict_mode()
+    config._autoloop_strict = _STRICT[0] = strict_mode()
 
 
 def _backend() -> dict:
@@ -94,6 +97,18 @@ def pytest_runtest_makereport(item, call):
                            "Build the extension (see the README: 'When the extension does not build') or run "
                            "outside strict mode: .venv/bin/python -m pytest tests")
         report._autoloop_strict_skip = reason
+        _STRICT_MODULE_SKIPS.append(report.nodeid)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collectreport(report):
+    # a whole module skipped at import (pytest.importorskip, a module-level skip) is a skip too
+    if report.skipped and _STRICT[0]:
+        reason = _skip_reason(report)
+        report.outcome = "failed"
+        report.longrepr = f"module skipped in strict mode (CI / AUTOLOOP_STRICT=1), which counts as a failure: {reason}"
+        report._autoloop_strict_skip = reason
+        _STRICT_MODULE_SKIPS.append(report.nodeid)
 
 
 def _skip_reason(report) -> str:
@@ -131,8 +146,10 @@ def pytest_unconfigure(config):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if getattr(session.config, "_autoloop_strict", False) and session.testscollected == 0 and exitstatus in (0, 5):
-        session.exitstatus = 1  # strict: "no tests collected" is a failure, never a green CI
+    if not getattr(session.config, "_autoloop_strict", False) or exitstatus not in (0, 5):
+        return
+    if session.testscollected == 0 or _STRICT_MODULE_SKIPS:
+        session.exitstatus = 1  # strict: "no tests collected" or a skipped module is a failure, never a green CI
 
 
 @pytest.fixture(autouse=True)

@@ -16,11 +16,11 @@ KERNEL_TESTS = "tests/ops/test_neighbors.py"  # small, and its kernel tests need
 ONE_KERNEL_TEST = ("-k", "opcheck")  # test_opcheck: marked as needing the extension
 
 
-def run_pytest(*args, quiet=True, **env):
+def run_pytest(*args, quiet=True, cwd=REPO, **env):
     full_env = {k: v for k, v in os.environ.items() if k not in ("CI", "AUTOLOOP_STRICT", "AUTOLOOP_DISABLE_EXT")}
     full_env.update(env)
-    proc = subprocess.run([sys.executable, "-m", "pytest", *(["-q"] if quiet else []), "-p", "no:cacheprovider", *args], cwd=REPO,
-                          env=full_env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "pytest", *(["-q"] if quiet else []), "-p", "no:cacheprovider", *args],
+                          cwd=cwd, env=full_env, capture_output=True, text=True, timeout=300)
     return proc.returncode, proc.stdout + proc.stderr
 
 
@@ -60,6 +60,19 @@ def test_no_collected_test_is_a_failure_in_strict_mode():
     assert code == 1, out  # not 0, and not pytest's 5 that a careless wrapper could treat as success
     code, _ = run_pytest(KERNEL_TESTS, "-k", "no_test_has_this_name")
     assert code == 5
+
+
+def test_a_module_skipped_at_import_fails_in_strict_mode(tmp_path):
+    # this suite's conftest loaded as a plugin over a throw-away test folder
+    (tmp_path / "test_optional.py").write_text("import pytest\npytest.importorskip('no_such_module_xyz')\n"
+                                                "def test_never():\n    pass\n")
+    (tmp_path / "test_fine.py").write_text("def test_fine():\n    pass\n")
+    plugin = ("-p", "conftest", "--rootdir", str(tmp_path), str(tmp_path))
+    tests_dir = str(REPO / "tests")
+    code, out = run_pytest(*plugin, cwd=tmp_path, PYTHONPATH=tests_dir)
+    assert code == 0 and "1 skipped" in last_line(out), out
+    code, out = run_pytest(*plugin, cwd=tmp_path, PYTHONPATH=tests_dir, CI="true")
+    assert code == 1 and "module skipped in strict mode" in out and "failed by strict mode" in last_line(out), out
 
 
 @pytest.mark.parametrize("choice", ["cuda"])  # "all" takes the same path in conftest.pytest_configure
