@@ -1,1 +1,2 @@
-"""Small shared utilities (atomic I/O, logging)."""
+"""Small shared utilities: atomic writes (``io``), lazy package exports (``lazy``), the scripts'
+command-line set-up (``cli``) and fault injection for the crash tests (``faults``)."""
