@@ -32,7 +32,7 @@ FIXTURES = REPO / "tests" / "fixtures"
 
 _TRUE = ("1", "true", "yes", "on")
 _STRICT = [False]  # set in pytest_configure; read by hooks that get no config
-_STRICT_MODULE_SKIPS: list[str] = []  # modules skipped at collection in strict mode
+_STRICT_SKIPS: list[str] = []  # tests and modules that strict mode turned from skipped into failed
 
 
 def strict_mode() -> bool:
@@ -97,7 +97,7 @@ def pytest_runtest_makereport(item, call):
                            "Build the extension (see the README: 'When the extension does not build') or run "
                            "outside strict mode: .venv/bin/python -m pytest tests")
         report._autoloop_strict_skip = reason
-        _STRICT_MODULE_SKIPS.append(report.nodeid)
+        _STRICT_SKIPS.append(report.nodeid)
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -108,7 +108,7 @@ def pytest_collectreport(report):
         report.outcome = "failed"
         report.longrepr = f"module skipped in strict mode (CI / AUTOLOOP_STRICT=1), which counts as a failure: {reason}"
         report._autoloop_strict_skip = reason
-        _STRICT_MODULE_SKIPS.append(report.nodeid)
+        _STRICT_SKIPS.append(report.nodeid)
 
 
 def _skip_reason(report) -> str:
@@ -148,8 +148,8 @@ def pytest_unconfigure(config):
 def pytest_sessionfinish(session, exitstatus):
     if not getattr(session.config, "_autoloop_strict", False) or exitstatus not in (0, 5):
         return
-    if session.testscollected == 0 or _STRICT_MODULE_SKIPS:
-        session.exitstatus = 1  # strict: "no tests collected" or a skipped module is a failure, never a green CI
+    if session.testscollected == 0 or _STRICT_SKIPS:
+        session.exitstatus = 1  # strict: "no tests collected" or any skip is a failure, never a green CI
 
 
 @pytest.fixture(autouse=True)
