@@ -3,10 +3,15 @@
 
     python scripts/precompute_loops.py --root DATA --out loops.db
     python scripts/precompute_loops.py --root DATA --out loops.db --descriptor netvlad --weights effnet_b0.pth
+    python scripts/precompute_loops.py --root DATA --out loops.db --report   # build (or resume), then report
     python scripts/precompute_loops.py --out loops.db --report          # report of an existing database
     python scripts/precompute_loops.py --out loops.db --export pairs.csv
+    python scripts/precompute_loops.py --root DATA --out loops.db --config configs/loops_paper.yaml
+                                                    # the paper's plain cosine >= 0.75, no overlap filter
 
-Rerunning the same command resumes an interrupted build (finished sequences are kept).
+Rerunning the same command resumes an interrupted build (finished sequences are kept); a
+database built from other data (sequence missing, frame count or intrinsics.txt changed) is
+refused unless --force. Paths are stored relative to --root, so the database moves with its data.
 Exit status: 0 success, 1 some sequence failed, 2 bad input / refused database, 130 interrupted.
 """
 
