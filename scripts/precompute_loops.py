@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue an existing database (the default when its config matches; "
                         "with --resume a missing database is an error)")
     p.add_argument("--force", action="store_true",
-                   help="discard an existing database built with another schema, config or code, and rebuild")
+                   help="discard an existing database built with another schema, config, code or data, and rebuild")
     p.add_argument("--skip-bad", action="store_true",
                    help="skip unreadable frames / sequences (recorded in the database) instead of stopping")
     p.add_argument("--gt-filter", type=float, default=None, metavar="X",
