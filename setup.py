@@ -83,6 +83,8 @@ setup(
     # 3.10: the configs use `X | None` annotations, which typing.get_type_hints evaluates at load time
     python_requires=">=3.10",
     packages=find_packages(include=["autoloop", "autoloop.*"]),
+    # the paper's published numbers, shown beside every evaluation table
+    package_data={"autoloop.eval": ["published_results.csv"]},
     # torch is deliberately not pinned here: a loose requirement could pull a multi-GB CUDA
     # build. Install the torch you want first (see README); requirements.txt lists the rest.
     install_requires=[

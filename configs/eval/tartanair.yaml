@@ -1,6 +1,6 @@
 # TartanAir evaluation (autoloop.data.benchmarks.tartanair_eval.TartanAirEvalConfig), as DPVO's evaluate_tartan.py.
 #   python scripts/eval.py --dataset tartanair --root /data/tartanair              (validation)
-#   python scripts/eval.py --dataset tartanair --root /data/tartanair_test --set split=test
+#   python scripts/eval.py --dataset tartanair --root /data/tartanair_test --split test
 # validation: <root>/<scene>/<scene>/<Easy|Hard>/P###/{image_left/*.png, pose_left.txt}
 # test:       <root>/mono/<ME000..MH007>/*.png and <root>/mono/mono_gt/<name>.txt
 split: validation         # validation = DPVO's 32 held-out trajectories; test = ECCV 2020 mono ME000-ME007, MH000-MH007
