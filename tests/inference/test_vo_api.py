@@ -19,7 +19,7 @@ class ZeroUpdate:
     needs_features = False
 
     def __call__(self, inputs):
-        zeros = torch.zeros(1, inputs.ii.shape[0], 2)
+        zeros = torch.zeros(1, inputs.ii.shape[0], 2, device=inputs.ii.device)
         return inputs.net, zeros, zeros
 
 
@@ -34,22 +34,22 @@ def frames(count, h=64, w=96, seed=0):
     return [(float(t), rng.integers(0, 256, (h, w, 3), dtype=np.uint8)) for t in range(count)]
 
 
-def test_draws_follow_dpvo_order_including_skipped_frames():
+def test_draws_follow_dpvo_order_including_skipped_frames(device):
     """Per frame: M x's, then M y's (randint on the 1/4-res grid), then M inverse depths, from one generator."""
     M, h, w = 8, 16, 24
     # the probe's flow is 0 < 1 for every frame, so every frame after the first is skipped:
     # the draws still happen, and the graph keeps frame 0's patches only
     vo = VisualOdometry(None, small_config(patches_per_frame=M, motion_probe_thresh=1.0), (50.0, 50.0, 48.0, 32.0),
-                        update=ZeroUpdate(), seed=99)
+                        update=ZeroUpdate(), seed=99, device=device)
     for t, img in frames(5, 4 * h, 4 * w):
         vo.track(t, img)
     assert vo.num_keyframes == 1 and sorted(vo.graph.removed) == [1, 2, 3, 4]
-    replay = torch.Generator().manual_seed(99)
+    replay = torch.Generator(device=device).manual_seed(99)
     draws = []
     for _ in range(5):
-        x = torch.randint(1, w - 1, (1, 1, M), generator=replay)
-        y = torch.randint(1, h - 1, (1, 1, M), generator=replay)
-        d = torch.rand((1, M, 1, 1), generator=replay)
+        x = torch.randint(1, w - 1, (1, 1, M), generator=replay, device=device)
+        y = torch.randint(1, h - 1, (1, 1, M), generator=replay, device=device)
+        d = torch.rand((1, M, 1, 1), generator=replay, device=device)
         draws.append((x.view(M), y.view(M), d.view(M)))
     patches = vo.graph.patches_[0]  # (M, 3, 3, 3)
     x0, y0, d0 = draws[0]
@@ -60,7 +60,7 @@ def test_draws_follow_dpvo_order_including_skipped_frames():
     assert torch.equal(vo.generator.get_state(), replay.get_state())
 
 
-def test_network_run_is_seeded_and_complete(tmp_path):
+def test_network_run_is_seeded_and_complete(tmp_path, device):
     torch.manual_seed(0)
     net = DPVONet().eval()
     with torch.no_grad():  # random weights give tiny flows; scale the flow head so frames pass the probe
@@ -69,15 +69,15 @@ def test_network_run_is_seeded_and_complete(tmp_path):
     cfg = small_config(patch_lifetime=5, removal_window=8, optimization_window=4, feature_memory=13)
     seq = frames(14)
     intrinsics = (60.0, 60.0, 48.0, 32.0)
-    a = run(seq, net, cfg, intrinsics, seed=5)
-    b = run(seq, net, cfg, intrinsics, seed=5)
-    c = run(seq, net, cfg, intrinsics, seed=6)
+    a = run(seq, net, cfg, intrinsics, seed=5, device=device)
+    b = run(seq, net, cfg, intrinsics, seed=5, device=device)
+    c = run(seq, net, cfg, intrinsics, seed=6, device=device)
     assert len(a) == 14 and np.all(np.isfinite(a.pose_rows()))
-    np.testing.assert_array_equal(a.pose_rows(), b.pose_rows())  # CPU runs are reproducible
+    np.testing.assert_array_equal(a.pose_rows(), b.pose_rows())  # seeded runs are reproducible
     assert not np.array_equal(a.pose_rows(), c.pose_rows())
     np.testing.assert_array_equal(a.timestamps, np.arange(14.0))
     path = save_model(net, tmp_path / "net.pt")
-    vo = VisualOdometry.from_checkpoint(path, config=cfg, intrinsics=intrinsics, seed=5)
+    vo = VisualOdometry.from_checkpoint(path, config=cfg, intrinsics=intrinsics, seed=5, device=device)
     for t, img in seq:
         vo.track(t, torch.from_numpy(img).permute(2, 0, 1))  # (3, H, W) tensors work too
     np.testing.assert_array_equal(vo.finish().pose_rows(), a.pose_rows())

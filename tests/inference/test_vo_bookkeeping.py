@@ -45,7 +45,7 @@ class ZeroUpdate:
 
     def __call__(self, inputs):
         E = inputs.ii.shape[0]
-        zeros = torch.zeros(1, E, 2)
+        zeros = torch.zeros(1, E, 2, device=inputs.ii.device)
         return inputs.net, zeros, zeros
 
 

@@ -51,17 +51,17 @@ def config(*overrides: str) -> VOConfig:
     return load_config(VOConfig, "configs/vo/default.yaml", base + list(overrides))
 
 
-def relative_ate(seq, depths, cfg, vo_class=VisualOdometry, frames=FRAMES, noise=0.0, noise_seed=0):
+def relative_ate(seq, depths, cfg, vo_class=VisualOdometry, frames=FRAMES, noise=0.0, noise_seed=0, device="cpu"):
     """ATE / extent, and the VO, for the first ``frames`` frames."""
     gt = seq.camera_to_world[:frames]
     oracle = OracleUpdate(depths=depths[:frames], camera_to_world=gt, intrinsics=seq.intrinsics, noise=noise,
                           seed=noise_seed)
-    vo = vo_class(None, cfg, intrinsics=seq.intrinsics, update=oracle, seed=1234)
+    vo = vo_class(None, cfg, intrinsics=seq.intrinsics, update=oracle, seed=1234, device=device)
     for i in range(frames):
         vo.track(float(i), seq.load_image(i))
     traj = vo.finish()
     assert len(traj) == frames
-    estimate = traj.camera_to_world.double()
+    estimate = traj.camera_to_world.double().cpu()
     truth = gt.double().translation()
     aligned, _ = align_trajectories(estimate, truth)
     ate = (aligned.translation() - truth).norm(dim=-1).pow(2).mean().sqrt()
@@ -97,9 +97,9 @@ class MotionFromWrongSlot(VisualOdometry):
 
 
 # ---------------------------------------------------------------------------- tests
-def test_oracle_run_is_accurate_with_keyframe_removal(loop_sequence):
+def test_oracle_run_is_accurate_with_keyframe_removal(loop_sequence, device):
     seq, depths = loop_sequence
-    ratio, vo = relative_ate(seq, depths, config())
+    ratio, vo = relative_ate(seq, depths, config(), device=device)
     kept = vo.keyframe_indices()
     removed = sorted(t for t, (_, rel) in vo.graph.removed.items() if rel is not None)
     assert len(removed) > FRAMES // 4, "keyframe removal must be active on this sequence"
