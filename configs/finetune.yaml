@@ -4,6 +4,7 @@
 
 seed: 0              # master seed: random init, clip stream, the forward's randomness, the agent
 steps: 3360          # optimiser steps (AutoLoop paper: 3,360)
+max_image_width: null  # shrink clips wider than this (px) before the forward; null = data resolution (DPVO)
 accumulation: 1      # clips per step on each process; effective batch = accumulation x processes
 data_roots: []       # dataset roots (TartanAir layout); --data-root DIR on the command line
 loops_db: null       # loop database from scripts/precompute_loops.py; --loops FILE

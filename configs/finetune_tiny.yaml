@@ -3,6 +3,7 @@
 
 seed: 0              # master seed
 steps: 4             # optimiser steps
+max_image_width: 128   # shrink clips to at most 128 px wide (640x480 -> 128x96) for CPU speed
 accumulation: 1      # clips per step per process
 data_roots: []       # --data-root DIR
 loops_db: null       # --loops FILE

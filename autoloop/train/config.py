@@ -147,6 +147,9 @@ class TrainConfig:
     seed: int = 0
     #: optimiser steps of the run (paper: 3,360)
     steps: int = 3360
+    #: shrink clips wider than this before the forward (area-averaged images, nearest inverse
+    #: depth, intrinsics scaled; aspect kept); null: train at the data's resolution (DPVO)
+    max_image_width: Optional[int] = None
     #: clips per optimiser step on each process (gradient accumulation); the effective batch
     #: is accumulation x number of processes, and the gradient is the mean over those clips
     accumulation: int = 1
@@ -176,6 +179,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if self.max_image_width is not None and self.max_image_width < 16:
+            raise ValueError(f"max_image_width must be >= 16 or null, got {self.max_image_width}")
         if self.accumulation < 1:
             raise ValueError(f"accumulation must be >= 1, got {self.accumulation}")
 

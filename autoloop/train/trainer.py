@@ -47,6 +47,7 @@ from autoloop.model.network import AutoLoopNet
 from autoloop.train.checkpoints import capture_rng, model_state_dict, restore_rng
 from autoloop.train.config import TrainConfig
 from autoloop.train.distributed import World, all_reduce_sum, broadcast_floats
+from autoloop.train.resize import shrink_clip
 
 __all__ = ["Trainer", "derived_seed", "build_model"]
 
@@ -136,7 +137,7 @@ class Trainer:
         clips = []
         for micro in range(self.cfg.accumulation):
             generator = torch.Generator().manual_seed(derived_seed(self.cfg.seed, "sample", self.clip_index(step, micro)))
-            clips.append(self.training_set.sample(generator))
+            clips.append(shrink_clip(self.training_set.sample(generator), self.cfg.max_image_width))
             self.last_generators["sample"] = generator.get_state()
         return clips
 

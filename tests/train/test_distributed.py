@@ -29,13 +29,15 @@ def ddp_run(train_data, tmp_path_factory):
 def _reference_mean_gradient(cfg, training_set, clip_indices):
     """The clipped mean gradient of the run's initial weights over the given clips, by hand."""
     from autoloop.losses.total import total_loss
+    from autoloop.train.resize import shrink_clip
     from autoloop.train.trainer import build_model, derived_seed
 
     model = build_model(cfg, torch.device("cpu"))
     names = [name for name, _ in model.named_parameters()]
     grads = None
     for k in clip_indices:
-        clip = training_set.sample(torch.Generator().manual_seed(derived_seed(cfg.seed, "sample", k)))
+        clip = shrink_clip(training_set.sample(torch.Generator().manual_seed(derived_seed(cfg.seed, "sample", k))),
+                           cfg.max_image_width)
         outputs = model(**clip.batch(), iterations=cfg.model.iterations, patches_per_image=cfg.model.patches_per_image,
                         generator=torch.Generator().manual_seed(derived_seed(cfg.seed, "forward", k)))
         loss = total_loss(outputs, clip.loop_targets(), loop_weight=cfg.curriculum.w0).total

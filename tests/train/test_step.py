@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from autoloop.train.distributed import World
+from autoloop.train.resize import shrink_clip
 from autoloop.train.trainer import Trainer
 
 
@@ -44,7 +45,7 @@ def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set, one_threa
                    optimizer={"schedule": "constant", "lr": 3e-4},
                    curriculum=CurriculumConfig(kind="constant", w0=1.0, wF=1.0))
     trainer = Trainer(cfg, World(), ts)
-    clip = ts.sample(torch.Generator().manual_seed(3))
+    clip = shrink_clip(ts.sample(torch.Generator().manual_seed(3)), cfg.max_image_width)
     assert clip.num_loop_pairs >= 1
     records = [trainer.train_step([clip], [torch.Generator().manual_seed(5)]) for _ in range(cfg.steps)]
     total = np.array([r["loss"] for r in records])
@@ -85,12 +86,12 @@ def test_non_finite_loss_skips_the_step_and_touches_nothing(training_set, one_th
     ts, cfg = training_set
     cfg = _variant(cfg, steps=4, model={"iterations": 3, "structure_only_steps": 0})
     trainer = Trainer(cfg, World(), ts)
-    good = ts.sample(torch.Generator().manual_seed(1))
+    good = shrink_clip(ts.sample(torch.Generator().manual_seed(1)), cfg.max_image_width)
     trainer.train_step([good])  # one real step: optimiser moments and agent state exist
     before = _snapshot(trainer)
     w_before = trainer.w_loop
 
-    bad = ts.sample(torch.Generator().manual_seed(2))
+    bad = shrink_clip(ts.sample(torch.Generator().manual_seed(2)), cfg.max_image_width)
     bad.images[1] = float("nan")  # a corrupt frame: features and with them the losses become NaN
     record = trainer.train_step([bad])
     assert record["skipped"] == 1 and record["skipped_total"] == 1 and record["agent_stepped"] == 0
@@ -136,3 +137,20 @@ def test_loss_tracker_scale_ignores_zero_losses():
     nonzero = values[values > 0]
     assert tracker.scale == pytest.approx(nonzero[:64].mean(), rel=1e-12)
     assert tracker.scale > 0.5  # not 4 values / 64
+
+
+def test_shrink_clip_against_block_means(training_set):
+    """Halving a 160x120 clip: images are the 2x2 block means, inverse depths one sample of each
+    block, intrinsics halved; loop pairs and poses untouched."""
+    ts, _ = training_set
+    clip = ts.sample(torch.Generator().manual_seed(4))
+    small = shrink_clip(clip, 80)
+    n, _, h, w = clip.images.shape
+    assert small.images.shape == (n, 3, h // 2, w // 2) and small.inverse_depth.shape == (n, h // 2, w // 2)
+    blocks = clip.images.numpy().reshape(n, 3, h // 2, 2, w // 2, 2).mean(axis=(3, 5))
+    np.testing.assert_allclose(small.images.numpy(), blocks, rtol=1e-5, atol=1e-3)
+    depth_blocks = clip.inverse_depth.numpy().reshape(n, h // 2, 2, w // 2, 2)
+    assert (np.abs(depth_blocks - small.inverse_depth.numpy()[:, :, None, :, None]) < 1e-7).any(axis=(2, 4)).all()
+    np.testing.assert_allclose(small.intrinsics.numpy(), clip.intrinsics.numpy() * 0.5)
+    assert torch.equal(small.loop_pairs, clip.loop_pairs) and torch.equal(small.world_to_camera.data, clip.world_to_camera.data)
+    assert shrink_clip(clip, None) is clip and shrink_clip(clip, w) is clip
