@@ -304,32 +304,39 @@ class VisualOdometry:
         g.patches_[:n] = patches.view(n, *g.patches_.shape[1:])
 
     # ------------------------------------------------------------------ keyframes
-    def _flow_magnitude(self, i: int, j: int) -> float:
-        """Mean keyframe flow of the edges i -> j (NaN when there are none, as upstream)."""
+    def _flow_magnitude(self, i: int, j: int) -> torch.Tensor:
+        """0-d mean keyframe flow of the edges i -> j (NaN when there are none, as upstream)."""
         g = self.graph
         sel = (g.ii == i) & (g.jj == j)
         s = g.n + 1
         flow = flow_magnitude(g.poses_[:s], g.patches_[:s].flatten(0, 1), g.intrinsics_[:s],
                               g.ii[sel], g.jj[sel], g.kk[sel], beta=self.cfg.keyframe_flow_beta)
-        return float(flow.mean())
+        return flow.mean()
 
     def _keyframe(self) -> None:
-        """Remove keyframe n - keyframe_index when the motion around it is small; drop old edges."""
+        """Remove keyframe n - keyframe_index when the motion around it is small; drop old edges.
+
+        One host read (the decision) and one edge compaction per frame: the edges touching k
+        are marked before renumbering, the window test runs on the renumbered ones, and both
+        go in one pass (renumbering an edge that is dropped anyway changes nothing).
+        """
         g, cfg, M = self.graph, self.cfg, self.cfg.patches_per_frame
         i, j = g.n - cfg.keyframe_index - 1, g.n - cfg.keyframe_index + 1
         motion = self._flow_magnitude(i, j) + self._flow_magnitude(j, i)
-        if motion / 2 < cfg.keyframe_thresh:
+        remove = None
+        if bool(motion / 2 < cfg.keyframe_thresh):  # NaN (no edges) keeps the frame, as upstream
             k = g.n - cfg.keyframe_index
             relative = (SE3(g.poses_[k]) * SE3(g.poses_[k - 1]).inv()).data.clone()
             g.removed[int(g.frame_index_np[k])] = (int(g.frame_index_np[k - 1]), relative)
-            g.remove_edges(self._edges_touching(k))
+            remove = self._edges_touching(k)
             self._shift_indices(k)
             g.shift_slots(k)
             if self.features is not None:
                 self.features.shift(k, g.n)
             g.n -= 1
             g.m -= M
-        g.remove_edges(self._edges_beyond_window())
+        window = self._edges_beyond_window()
+        g.remove_edges(window if remove is None else remove | window)
 
     def _edges_touching(self, k: int) -> torch.Tensor:
         """(E,) mask of the edges from or into keyframe k (a hook, so tests can break it)."""
