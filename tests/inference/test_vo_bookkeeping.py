@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-from autoloop.geometry import SE3
 from autoloop.inference import VisualOdometry, VOConfig
 from autoloop.inference.graph import backward_edges, forward_edges
 from autoloop.inference.motion import predict_pose, timestamp_ratio
