@@ -227,11 +227,18 @@ def _read_yaml(path: Path) -> dict:
     return _numbers(dict(data))
 
 
+#: the repository's configs/ folder (last place a relative curriculum_file is looked up)
+_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
 def _find_curriculum_file(name: Any, config_path: Optional[Path], source: str) -> Path:
+    """``name`` as given if absolute; else beside the config file, in the working folder, in configs/."""
     path = Path(name)
-    candidates = [path] if path.is_absolute() else (
-        ([config_path.parent / path] if config_path is not None else []) + [Path.cwd() / path,
-                                                                           Path(__file__).resolve().parents[2] / "configs" / path])
+    if path.is_absolute():
+        candidates = [path]
+    else:
+        beside = [config_path.parent / path] if config_path is not None else []
+        candidates = beside + [Path.cwd() / path, _CONFIGS / path]
     for candidate in candidates:
         if candidate.is_file():
             return candidate
