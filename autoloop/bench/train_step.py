@@ -75,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip-full", action="store_true", help="skip the FLOP count at DPVO's configuration")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="torch device for the small configuration")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: torch's); 1 is far faster on a machine loaded by other jobs")
 
 
 # ------------------------------------------------------------------ helpers
@@ -288,6 +290,8 @@ def run(args: argparse.Namespace) -> dict:
     from autoloop.ops._backend import backend_info
 
     torch.manual_seed(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     net = AutoLoopNet(precision=args.precision).to(device).train()
     rates_before = [mm_rate(torch.float32), mm_rate(torch.bfloat16)]
