@@ -11,11 +11,12 @@ too, with upstream's values as defaults, so that nothing is a magic number in th
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
+
+from autoloop.model.precision import cpu_has_native_bf16  # one hardware test for training and VO
 
 __all__ = ["VOConfig", "resolve_precision", "cpu_has_native_bf16", "PRECISIONS"]
 
@@ -110,43 +111,6 @@ class VOConfig:
             raise ValueError(f"VOConfig.buffer_size ({self.buffer_size}) must exceed init_frames")
         if not 0.0 <= self.keyframe_flow_beta <= 1.0:
             raise ValueError(f"VOConfig.keyframe_flow_beta must be in [0, 1], got {self.keyframe_flow_beta}")
-
-
-def _cpuinfo_flags() -> set:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
-@functools.lru_cache(maxsize=None)
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU multiplies bf16 natively, i.e. faster than fp32.
-
-    The flags (AMX-BF16 or AVX512-BF16 in /proc/cpuinfo) are necessary but not sufficient:
-    a virtual machine may list them without enabling the AMX state, and torch then runs bf16
-    products at a fraction of the fp32 rate. So a short timed product decides (once, ~0.1 s).
-    """
-    if not _cpuinfo_flags() & {"amx_bf16", "avx512_bf16"}:
-        return False
-    import time
-
-    def rate(dtype):
-        a = torch.randn(512, 512).to(dtype)
-        torch.mm(a, a)  # warm-up
-        best = float("inf")
-        for _ in range(3):
-            start = time.perf_counter()
-            for _ in range(4):
-                torch.mm(a, a)
-            best = min(best, time.perf_counter() - start)
-        return 1.0 / best
-
-    return rate(torch.bfloat16) > 1.3 * rate(torch.float32)
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype:

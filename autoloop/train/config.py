@@ -24,7 +24,7 @@ from typing import Any, Iterable, Literal, Mapping, Optional
 
 import yaml
 
-from autoloop.config import ConfigError, from_dict, parse_overrides
+from autoloop.config import ConfigError, from_dict, merge_mappings, parse_overrides
 from autoloop.curriculum import CurriculumConfig
 
 from autoloop.sampling.config import SamplingConfig
@@ -189,16 +189,6 @@ class TrainConfig:
 RESUME_FREE_KEYS = ("out", "force_resume", "logging", "checkpoint", "curriculum_file", "data_roots", "loops_db")
 
 
-def _merge(base: dict, extra: Mapping) -> dict:
-    merged = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
-            merged[key] = _merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
-
-
 _FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 
@@ -257,7 +247,7 @@ def load_train_config(path: str | Path | None = None, overrides: Iterable[str] =
     source = str(config_path) if config_path is not None else "<defaults>"
     overrides = list(overrides)
     if overrides:
-        data = _merge(data, _numbers(parse_overrides(overrides)))
+        data = merge_mappings(data, _numbers(parse_overrides(overrides)))
         source += " + overrides"
     curriculum_file = data.get("curriculum_file", TrainConfig.curriculum_file)
     section = data.get("curriculum", {}) or {}
@@ -265,7 +255,7 @@ def load_train_config(path: str | Path | None = None, overrides: Iterable[str] =
         raise ConfigError(f"{source}: key 'curriculum': expected a mapping, got {section!r}")
     if curriculum_file is not None:
         found = _find_curriculum_file(curriculum_file, config_path, source)
-        section = _merge(_read_yaml(found), section)
+        section = merge_mappings(_read_yaml(found), section)
         data["curriculum_file"] = str(found)
     data["curriculum"] = section
     return from_dict(TrainConfig, data, source=source)
