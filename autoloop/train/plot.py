@@ -101,6 +101,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="PNG path (default RUN_DIR/training.png)")
     p.add_argument("--smooth", type=int, default=20, help="moving-average window in steps (default 20)")
     args = p.parse_args(argv)
+    from autoloop.utils.cli import print_backend
+
+    print_backend()
     try:
         path = plot_run(args.run_dir, args.out, args.smooth)
     except (FileNotFoundError, ValueError) as err:
