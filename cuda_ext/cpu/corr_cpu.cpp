@@ -13,8 +13,9 @@
 //             frames' fmap2 gradient and keeps a private fmap1 gradient, summed at the end.
 //
 // Half types (float16, bfloat16) are widened to float32 in the channels-last copy the kernels
-// read anyway (one pass over the maps, fused with the transpose), run through the float32
-// kernels and rounded once at the end, so every sum accumulates in float32. This CPU has no
+// read anyway (one pass over the maps, fused with the transpose; the forward widens only the
+// patches and frames the edges use), run through the float32 kernels and rounded once at the
+// end, so every sum accumulates in float32. This CPU has no
 // half-precision FMA worth using for a C-vector dot product, so nothing is lost by widening.
 #include <ATen/Parallel.h>
 
@@ -126,8 +127,14 @@ at::Tensor corr_forward_cpu(const at::Tensor& fmap1_in, const at::Tensor& fmap2_
   const CorrSizes s = autoloop::corr_check_inputs(fmap1_in, fmap2_in, coords_in, ii_in, jj_in, radius, kept_edges);
   TORCH_CHECK(s.P <= kMaxPatch, "fmap1 patch side P must be <= ", kMaxPatch, " on CPU, got ", s.P);
   if (is_half(fmap1_in)) {
-    return corr_forward_cpu(widen_channels_last(fmap1_in), widen_channels_last(fmap2_in), coords_in, ii_in, jj_in,
-                            radius, kept_edges)
+    // widen only the patches and frames the edges read: a VO ring buffer holds many more
+    check_index_range(ii_in.contiguous().data_ptr<int64_t>(), s.E, s.K, "ii", "patches of fmap1");
+    check_index_range(jj_in.contiguous().data_ptr<int64_t>(), s.E, s.N, "jj", "frames of fmap2");
+    const auto patches = at::_unique(ii_in, /*sorted=*/true, /*return_inverse=*/true);
+    const auto frames = at::_unique(jj_in, /*sorted=*/true, /*return_inverse=*/true);
+    return corr_forward_cpu(widen_channels_last(fmap1_in.index_select(1, std::get<0>(patches))),
+                            widen_channels_last(fmap2_in.index_select(1, std::get<0>(frames))), coords_in,
+                            std::get<1>(patches), std::get<1>(frames), radius, kept_edges)
         .to(fmap1_in.scalar_type());
   }
   const auto f1 = channels_last(fmap1_in), f2 = channels_last(fmap2_in);

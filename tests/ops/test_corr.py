@@ -248,3 +248,17 @@ def test_fallbacks_log_once_and_half_types_do_not_fall_back(caplog):
             corr(small[0].to(dtype), small[1].to(dtype), small[2], small[3], small[4], 3)
     messages = [r.getMessage() for r in caplog.records if "corr uses the pure-PyTorch reference" in r.getMessage()]
     assert messages == ["autoloop.ops.corr uses the pure-PyTorch reference (patch side 9 > 8 on CPU)"]
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_kernel_on_a_ring_buffer_with_unused_slots(device, dtype):
+    """Edges that read only some patches and frames of large buffers (as the VO's ring
+    buffers): the CPU half widens just those; values stay within one rounding."""
+    fmap1, fmap2, coords, ii, jj = _problem(device, torch.float64, K=40, N=12, E=25, seed=33)
+    ii = 10 + ii % 7  # patches 10..16 of 40
+    jj = 5 + jj % 3   # frames 5..7 of 12
+    f1, f2 = fmap1.to(dtype), fmap2.to(dtype)
+    got = corr(f1, f2, coords.float(), ii, jj, 3)
+    want = corr_reference(f1.double(), f2.double(), coords.float().double(), ii, jj, 3)
+    _within_rounding(got, want, dtype)
