@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: training scenes (revisiting paths, so the loop database has pairs) and held-out scenes
 TRAIN_SCENES = (("room", "loop"), ("street", "figure8"), ("room", "back_and_forth"))
-HELDOUT_SCENES = (("room", "revisit"),)
+HELDOUT_SCENES = (("room", "revisit"), ("street", "loop"))
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class DemoConfig:
     #: frames per training scene.
     frames: int = 240
     #: frames per held-out scene.
-    heldout_frames: int = 120
+    heldout_frames: int = 80
     #: image width and height of the synthetic scenes.
     width: int = 320
     height: int = 240
@@ -57,6 +57,8 @@ class DemoConfig:
     eval_trials: int = 1
     #: DPVO / AutoLoop checkpoint to start from (None: seeded random weights).
     weights: Optional[Path] = None
+    #: VO config of the evaluation, in ``configs/vo/`` (fast.yaml: DPVO's 48-patch setting).
+    vo_config: str = "fast.yaml"
 
 
 def _banner(text: str) -> None:
@@ -122,14 +124,21 @@ def evaluate(cfg: DemoConfig, heldout_root: Path, name: str, weights: Optional[P
     from autoloop.eval import EvalConfig
     from autoloop.eval import main as eval_main
 
-    eval_cfg = EvalConfig(dataset="tartanair", root=heldout_root, out=cfg.out / f"eval_{name}",
+    # Random weights barely move patches, so DPVO's motion probe (skip frames whose probe
+    # update moves patches < 2 px) would skip every frame and the VO would never initialise:
+    # the demo switches the probe off then, so the chain still produces a trajectory.
+    overrides = ["motion_probe_thresh=0.0"] if cfg.weights is None and not oracle else []
+    # the held-out scenes by name (the reader's default list is DPVO's 32 TartanAir trajectories)
+    scenes = sorted(p.parent.relative_to(heldout_root).as_posix() for p in heldout_root.glob("*/*/pose_left.txt"))
+    eval_cfg = EvalConfig(dataset="tartanair", root=heldout_root, out=cfg.out / f"eval_{name}", sequences=scenes,
                           weights=weights, trials=1 if oracle else cfg.eval_trials, seed=1234,
-                          vo_config=REPO / "configs" / "vo" / "default.yaml", oracle=oracle)
+                          vo_config=REPO / "configs" / "vo" / cfg.vo_config, vo_overrides=overrides,
+                          oracle=oracle)
     return eval_main(eval_cfg)
 
 
-def _cell(value) -> str:
-    return "failed" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.3f}"
+def _cell(value, digits: int) -> str:
+    return "failed" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 
 
 def comparison_table(runs: dict) -> str:
@@ -142,7 +151,7 @@ def comparison_table(runs: dict) -> str:
         cells = []
         for name in names:
             seq = next((s for s in runs[name].sequences if s.name == scene), None)
-            cells += [_cell(seq.median_ate if seq else None), _cell(seq.fps if seq else None)]
+            cells += [_cell(seq.median_ate if seq else None, 4), _cell(seq.fps if seq else None, 1)]
         lines.append(f"| {scene} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
