@@ -112,6 +112,13 @@ at::Tensor widen_channels_last(const at::Tensor& x) {
   return at::empty(view.sizes(), x.options().dtype(at::kFloat)).copy_(view).permute({0, 1, 4, 2, 3});
 }
 
+// Rows `rows` of dim 1 of a (B, M, C, X, Y) half tensor -> float32 (B, m, C, X, Y) with
+// channels-last storage. The rows are picked from the channels-last view, so a buffer already
+// stored channels-last is read in streaming order (no transposing copy).
+at::Tensor widen_rows_channels_last(const at::Tensor& x, const at::Tensor& rows) {
+  return x.permute({0, 1, 3, 4, 2}).index_select(1, rows).to(at::kFloat).permute({0, 1, 4, 2, 3});
+}
+
 void check_index_range(const int64_t* index, int64_t n, int64_t bound, const char* name, const char* what) {
   for (int64_t i = 0; i < n; ++i)
     TORCH_CHECK(index[i] >= 0 && index[i] < bound, name, " must index the ", bound, " ", what, ", got ", index[i],
@@ -132,8 +139,8 @@ at::Tensor corr_forward_cpu(const at::Tensor& fmap1_in, const at::Tensor& fmap2_
     check_index_range(jj_in.contiguous().data_ptr<int64_t>(), s.E, s.N, "jj", "frames of fmap2");
     const auto patches = at::_unique(ii_in, /*sorted=*/true, /*return_inverse=*/true);
     const auto frames = at::_unique(jj_in, /*sorted=*/true, /*return_inverse=*/true);
-    return corr_forward_cpu(widen_channels_last(fmap1_in.index_select(1, std::get<0>(patches))),
-                            widen_channels_last(fmap2_in.index_select(1, std::get<0>(frames))), coords_in,
+    return corr_forward_cpu(widen_rows_channels_last(fmap1_in, std::get<0>(patches)),
+                            widen_rows_channels_last(fmap2_in, std::get<0>(frames)), coords_in,
                             std::get<1>(patches), std::get<1>(frames), radius, kept_edges)
         .to(fmap1_in.scalar_type());
   }
