@@ -16,9 +16,8 @@ from typing import Literal
 
 import torch
 
-from autoloop.model.precision import cpu_has_native_bf16  # one hardware test for training and VO
 
-__all__ = ["VOConfig", "resolve_precision", "cpu_has_native_bf16", "PRECISIONS"]
+__all__ = ["VOConfig", "resolve_precision", "PRECISIONS"]
 
 #: accepted values of ``VOConfig.precision``
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
@@ -56,8 +55,11 @@ class VOConfig:
     #: CENTROID_SEL_STRAT: "RANDOM" or "GRADIENT_BIAS" patch centres
     centroid_sel_strat: Literal["RANDOM", "GRADIENT_BIAS"] = "RANDOM"
     #: arithmetic of encoders, feature buffers, correlation and update operator: "auto"
-    #: (fp16 on CUDA, bf16 on CPUs with native bf16 (AMX or avx512_bf16), else fp32), "fp32",
-    #: "bf16", "fp16" (DPVO's MIXED_PRECISION is fp16 on CUDA); BA is always float32
+    #: (fp16 on CUDA as DPVO's MIXED_PRECISION; fp32 on CPUs), "fp32", "bf16", "fp16"; BA is
+    #: always float32. "auto" does not pick bf16 on a CPU even with native bf16 (AMX): measured
+    #: on such a CPU, the whole VO ran slower in bf16 (0.30-0.33 frames/s) than in fp32 (0.38)
+    #: although bf16 products ran 4.6x faster, because the encoders convert around every
+    #: normalisation; "bf16" asks for it explicitly
     precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
     #: keyframes collected before the graph is first optimised (upstream: 8)
     init_frames: int = 8
@@ -121,5 +123,5 @@ def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype
     if precision == "auto":
         if device.type == "cuda":
             return torch.float16
-        return torch.bfloat16 if cpu_has_native_bf16() else torch.float32
+        return torch.float32  # see VOConfig.precision: bf16 autocast does not pay off end to end on CPUs
     return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
