@@ -24,7 +24,7 @@ import yaml
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "from_dict", "load_config", "merge_mappings", "to_dict", "save_config", "parse_overrides"]
+__all__ = ["ConfigError", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping", "to_dict", "save_config", "parse_overrides"]
 
 # `X | Y` annotations evaluate to types.UnionType (Python >= 3.10, which setup.py requires)
 _UNION_ORIGINS = (typing.Union, types.UnionType)
@@ -158,6 +158,22 @@ def parse_overrides(overrides: Iterable[str]) -> dict:
     return out
 
 
+def read_yaml_mapping(path: str | Path) -> dict:
+    """The top-level mapping of a YAML file (empty file: ``{}``); ConfigError naming the file otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        loaded = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from err
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, Mapping):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(loaded).__name__}")
+    return dict(loaded)
+
+
 def merge_mappings(base: Mapping, extra: Mapping) -> dict:
     """``base`` updated by ``extra``, recursively for nested mappings (neither is modified)."""
     merged = dict(base)
@@ -177,17 +193,7 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Iterabl
     if path is not None:
         path = Path(path)
         source = str(path)
-        if not path.is_file():
-            raise ConfigError(f"config file {path} does not exist")
-        try:
-            loaded = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as err:
-            raise ConfigError(f"{path}: not valid YAML: {err}") from err
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, Mapping):
-            raise ConfigError(f"{path}: expected a mapping at the top level, got {type(loaded).__name__}")
-        data = dict(loaded)
+        data = read_yaml_mapping(path)
     overrides = list(overrides)
     if overrides:
         data = merge_mappings(data, parse_overrides(overrides))

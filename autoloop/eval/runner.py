@@ -77,20 +77,9 @@ def load_dataset(config: EvalConfig):
 
 def build_network(config: EvalConfig):
     """The network: the checkpoint's weights, or random ones seeded with ``config.seed``."""
-    import torch
+    from autoloop.inference.api import load_network
 
-    if config.weights is not None:
-        from autoloop.model.checkpoint import load_model
-
-        net = load_model(config.weights)
-    else:
-        from autoloop.model.dpvo_net import DPVONet
-
-        generator_state = torch.random.get_rng_state()
-        torch.manual_seed(config.seed)
-        net = DPVONet()
-        torch.random.set_rng_state(generator_state)
-    return net.to(config.device).eval()
+    return load_network(config.weights, config.seed, config.device)
 
 
 def _vo_config(config: EvalConfig):

@@ -11,7 +11,23 @@ from autoloop.inference.config import VOConfig
 from autoloop.inference.trajectory import Trajectory
 from autoloop.inference.vo import VisualOdometry
 
-__all__ = ["run"]
+__all__ = ["run", "load_network"]
+
+
+def load_network(weights: str | Path | None, seed: int = 1234, device: str | torch.device = "cpu"):
+    """The VO network in eval mode: ``weights`` (dpvo.pth or AutoLoop's, strict) or, when None,
+    random weights drawn from ``seed`` without touching the global torch random state."""
+    if weights is not None:
+        from autoloop.model.checkpoint import load_model
+
+        return load_model(weights).to(device).eval()
+    from autoloop.model.dpvo_net import DPVONet
+
+    state = torch.random.get_rng_state()
+    torch.manual_seed(seed)
+    net = DPVONet()
+    torch.random.set_rng_state(state)
+    return net.to(device).eval()
 
 
 def run(frames: Iterable, net_or_weights, config: VOConfig | None = None, intrinsics=None, *,

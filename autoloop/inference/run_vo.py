@@ -229,19 +229,9 @@ def _resolve_config(path: Path | None) -> Path | None:
 
 
 def _network(cfg: RunVOConfig):
-    import torch
+    from autoloop.inference.api import load_network
 
-    if cfg.weights is not None:
-        from autoloop.model.checkpoint import load_model
-
-        return load_model(cfg.weights).to(cfg.device).eval()
-    from autoloop.model.dpvo_net import DPVONet
-
-    state = torch.random.get_rng_state()
-    torch.manual_seed(cfg.seed)
-    net = DPVONet()
-    torch.random.set_rng_state(state)
-    return net.to(cfg.device).eval()
+    return load_network(cfg.weights, cfg.seed, cfg.device)
 
 
 def main(cfg: RunVOConfig):

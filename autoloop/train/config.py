@@ -22,9 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Literal, Mapping, Optional
 
-import yaml
 
-from autoloop.config import ConfigError, from_dict, merge_mappings, parse_overrides
+from autoloop.config import ConfigError, from_dict, merge_mappings, parse_overrides, read_yaml_mapping
 from autoloop.curriculum import CurriculumConfig
 
 from autoloop.sampling.config import SamplingConfig
@@ -203,20 +202,6 @@ def _numbers(value: Any) -> Any:
     return value
 
 
-def _read_yaml(path: Path) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"config file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from err
-    if data is None:
-        return {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return _numbers(dict(data))
-
-
 #: the repository's configs/ folder (last place a relative curriculum_file is looked up)
 _CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -243,7 +228,7 @@ def load_train_config(path: str | Path | None = None, overrides: Iterable[str] =
         ConfigError: unknown key, wrong type or invalid value (the message names the key and file).
     """
     config_path = Path(path) if path is not None else None
-    data = _read_yaml(config_path) if config_path is not None else {}
+    data = read_yaml_mapping(config_path) if config_path is not None else {}
     source = str(config_path) if config_path is not None else "<defaults>"
     overrides = list(overrides)
     if overrides:
@@ -255,7 +240,7 @@ def load_train_config(path: str | Path | None = None, overrides: Iterable[str] =
         raise ConfigError(f"{source}: key 'curriculum': expected a mapping, got {section!r}")
     if curriculum_file is not None:
         found = _find_curriculum_file(curriculum_file, config_path, source)
-        section = merge_mappings(_read_yaml(found), section)
+        section = merge_mappings(read_yaml_mapping(found), section)
         data["curriculum_file"] = str(found)
     data["curriculum"] = section
     return from_dict(TrainConfig, data, source=source)
