@@ -11,11 +11,14 @@ are compared through the size of their relative transform, ``||log(a^-1 b)||``.
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import torch
 
 from autoloop.geometry import SE3, SO3, LieGroup, Sim3
 
-__all__ = ["as_group", "pose_error", "assert_pose_close"]
+__all__ = ["as_group", "pose_error", "assert_pose_close", "load_module"]
 
 _BY_SIZE = {4: SO3, 7: SE3, 8: Sim3}
 
@@ -70,3 +73,13 @@ def assert_pose_close(actual: LieGroup | torch.Tensor, expected: LieGroup | torc
             f"||log(a^-1 b)|| = {float(err.reshape(-1)[flat]):.3e} > tolerance "
             f"{float(tol.expand_as(err).reshape(-1)[flat]):.3e}"
         )
+
+
+def load_module(path: str | Path, name: str | None = None):
+    """Import a Python file that is not in a package (a script in ``scripts/``, a test helper)
+    as a module, so tests call its ``main(argv)`` in-process instead of starting an interpreter."""
+    path = Path(path)
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

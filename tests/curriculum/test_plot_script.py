@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from autoloop.testing import load_module
 from autoloop.curriculum import LinearRamp
 from autoloop.curriculum.toy import QuadraticToy, run_toy
 
@@ -15,10 +15,7 @@ SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "plot_curriculum.py"
 
 
 def _load_script():
-    spec = importlib.util.spec_from_file_location("plot_curriculum", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(SCRIPT)
 
 
 def test_script_writes_a_png(tmp_path, capsys):

@@ -3,7 +3,6 @@ and resumable writes, the CLI and the YAML config."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from autoloop.testing import load_module
 from autoloop.config import ConfigError, load_config
 from autoloop.data.synthetic import SyntheticConfig, generate, generate_sequence, plan_scene
 from autoloop.data.synthetic import writer as writer_module
@@ -164,9 +164,7 @@ def test_cli(tmp_path, shared_dir):
 
 
 def test_cli_bad_arguments(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("make_synthetic", REPO / "scripts" / "make_synthetic.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_module(REPO / "scripts" / "make_synthetic.py")
     assert script.main(["--out", str(tmp_path / "x"), "--frames", "3", "--world", "forest"]) == 2
     assert "key 'world': expected one of" in capsys.readouterr().err
     assert script.main(["--out", str(tmp_path / "y"), "--trajectory", str(tmp_path / "none.txt"),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -13,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from autoloop.testing import load_module
 from autoloop.data.synthetic.config import SyntheticConfig
 from autoloop.data.synthetic.writer import generate_sequence
 from autoloop.data.trajectory_io import DatasetError, write_tum
@@ -24,10 +24,7 @@ FAST = ["--set", "patches_per_frame=16", "--no-progress"]
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("run_vo_script", REPO / "scripts" / "run_vo.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(REPO / "scripts" / "run_vo.py", "run_vo_script")
 
 
 @pytest.fixture(scope="module")

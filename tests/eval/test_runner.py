@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from autoloop.testing import load_module
 from autoloop.data.synthetic.config import SyntheticConfig
 from autoloop.data.synthetic.writer import generate_sequence
 
@@ -19,10 +19,7 @@ FAST = ["--set", "patches_per_frame=16", "--no-progress", "--trials", "2"]
 
 
 def _eval_script():
-    spec = importlib.util.spec_from_file_location("eval_script", REPO / "scripts" / "eval.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(REPO / "scripts" / "eval.py", "eval_script")
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,5 @@
 """The command line and bad input: report, export, refused configs, truncated images, no poses."""
 
-import importlib.util
 import shutil
 import subprocess
 import sys
@@ -8,6 +7,7 @@ import sys
 import pytest
 from pathlib import Path
 
+from autoloop.testing import load_module
 from autoloop.config import load_config
 from autoloop.loops.build import LoopBuildError, main as build_main
 from autoloop.loops.config import LoopConfig
@@ -25,9 +25,7 @@ def _cli(*args):
 @pytest.fixture
 def cli(capsys):
     """The same ``main(argv)`` in this process (no interpreter start-up): returns (code, out, err)."""
-    spec = importlib.util.spec_from_file_location("precompute_loops", REPO / "scripts" / "precompute_loops.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_module(REPO / "scripts" / "precompute_loops.py")
 
     def run(*args):
         code = module.main(list(args))

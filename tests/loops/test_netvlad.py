@@ -122,14 +122,11 @@ def test_netvlad_backend_fit_describe(weights_file):
 
 def _recipe():
     """The fixture's recipe module (tests/fixtures/loops/make_efficientnet_b0_reference.py)."""
-    import importlib.util
+    from autoloop.testing import load_module
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "fixtures" / "loops" / "make_efficientnet_b0_reference.py"
-    spec = importlib.util.spec_from_file_location("make_efficientnet_b0_reference", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(path)
 
 
 def test_forward_matches_torchvision_efficientnet_b0(fixtures_dir, tmp_path):

@@ -10,13 +10,14 @@ float32 rounding, amplified by the recurrent BA over the iterations, allows more
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from autoloop.testing import load_module
 import torch
 
 REPO = Path(__file__).resolve().parents[2]
@@ -25,10 +26,7 @@ DTYPES = ("float64", "float32")
 
 
 def _helper():
-    spec = importlib.util.spec_from_file_location("train_step_helper", HELPER)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(HELPER, "train_step_helper")
 
 
 @pytest.fixture(scope="module")
