@@ -136,13 +136,26 @@ def group_inverse(*keys: torch.Tensor) -> tuple[torch.Tensor, int]:
 
     Args:
         *keys: one or more (E,) integer tensors; edges with equal values in all of them form
-            one group (collision-free, unlike hashing pairs into one integer).
+            one group.
 
     Returns:
-        ``(inverse (E,) int64 in [0, G), G)``.
+        ``(inverse (E,) int64 in [0, G), G)``; group ids follow the lexicographic order of
+        the key tuples (as ``torch.unique(..., dim=0)`` numbers them).
+
+    The tuples are packed into one int64 (mixed radix: each later key shifted to start at 0
+    and scaled by its span), which is collision-free and keeps the lexicographic order, and
+    a 1-D ``torch.unique`` (one sort) numbers them; ``unique(dim=0)`` compares rows one by
+    one on CPU and cost tens of milliseconds per graph at DPVO's edge counts. Spans must
+    keep the packed value below 2**63 (frame and patch ids are far below that).
     """
-    stacked = torch.stack([k.reshape(-1).long() for k in keys], dim=1)
-    uniq, inverse = torch.unique(stacked, dim=0, return_inverse=True)
+    packed = keys[0].reshape(-1).long()
+    for key in keys[1:]:
+        key = key.reshape(-1).long()
+        if key.numel() == 0:
+            break
+        low = key.min()
+        packed = packed * (key.max() - low + 1) + (key - low)
+    uniq, inverse = torch.unique(packed, return_inverse=True)
     return inverse, uniq.shape[0]
 
 

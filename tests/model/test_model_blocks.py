@@ -64,6 +64,18 @@ def test_pair_grouping_is_collision_free():
     assert len({int(groups[0]), int(groups[1]), int(groups[4])}) == 3
 
 
+def test_group_inverse_matches_row_unique():
+    # the packed 1-D path must number groups exactly as unique over rows does
+    generator = torch.Generator().manual_seed(3)
+    for low, high in ((0, 5), (-40, 40), (0, 20000)):
+        keys = [torch.randint(low, high, (500,), generator=generator) for _ in range(3)]
+        for count_keys in (1, 2, 3):
+            got, count = group_inverse(*keys[:count_keys])
+            uniq, expected = torch.unique(torch.stack(keys[:count_keys], dim=1), dim=0, return_inverse=True)
+            assert count == uniq.shape[0]
+            assert torch.equal(got, expected)
+
+
 def test_gradient_clip():
     clip = GradientClip()
     x = torch.zeros(7, requires_grad=True)
