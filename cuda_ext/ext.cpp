@@ -10,6 +10,8 @@ TORCH_LIBRARY(autoloop, m) {
         "Tensor? kept_edges=None) -> Tensor");
   m.def("corr_backward(Tensor grad, Tensor fmap1, Tensor fmap2, Tensor coords, Tensor ii, Tensor jj, "
         "int radius, Tensor? kept_edges=None) -> (Tensor, Tensor)");
+  // include/instance_norm.h
+  m.def("instance_norm(Tensor x, float eps) -> Tensor");
   // include/neighbors.h
   m.def("neighbors(Tensor kk, Tensor jj) -> (Tensor, Tensor)");
   // include/ba.h

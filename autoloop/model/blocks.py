@@ -10,9 +10,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from autoloop.ops.instance_norm import instance_norm
+
 __all__ = [
     "GatedResidual",
     "GradientClip",
+    "InstanceNorm",
     "ResidualBlock",
     "SoftAgg",
     "clip_gradient",
@@ -33,8 +36,8 @@ class ResidualBlock(nn.Module):
     Args:
         in_planes: input channels.
         planes: output channels.
-        norm: ``"instance"`` (InstanceNorm2d without affine parameters or running stats, so
-            it owns no state-dict keys) or ``"none"``.
+        norm: ``"instance"`` (:class:`InstanceNorm`: no affine parameters or running stats,
+            so it owns no state-dict keys) or ``"none"``.
         stride: stride of the first convolution and of the shortcut projection.
     """
 
@@ -63,11 +66,30 @@ class ResidualBlock(nn.Module):
 def make_norm(norm: str, channels: int) -> nn.Module:
     """The parameter-free normalisation layers DPVO's encoders use."""
     if norm == "instance":
-        # affine=False and track_running_stats=False (the defaults): no state-dict keys
-        return nn.InstanceNorm2d(channels)
+        return InstanceNorm(channels)
     if norm == "none":
         return nn.Identity()
     raise ValueError(f"norm must be 'instance' or 'none', got {norm!r}")
+
+
+class InstanceNorm(nn.Module):
+    """Per-image, per-channel normalisation without affine parameters or running statistics.
+
+    The numbers of ``nn.InstanceNorm2d(channels)`` (eps 1e-5, no state-dict keys), through
+    :func:`autoloop.ops.instance_norm.instance_norm`, which keeps channels-last inference
+    maps channels-last without transposing copies.
+    """
+
+    def __init__(self, channels: int, eps: float = 1e-5):
+        super().__init__()
+        self.channels, self.eps = channels, eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, C, H, W) -> (N, C, H, W), in the input's memory format."""
+        return instance_norm(x, self.eps)
+
+    def extra_repr(self) -> str:
+        return f"{self.channels}, eps={self.eps}"
 
 
 class _ClipGradient(torch.autograd.Function):

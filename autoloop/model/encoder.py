@@ -69,12 +69,20 @@ class BasicEncoder4(nn.Module):
 
         Returns:
             (B, N, output_dim, ceil(H/4), ceil(W/4)) features (exactly H/4 × W/4 when H and W
-            are multiples of 4). Not yet divided by 4: the patchifier does that.
+            are multiples of 4), with channels-last strides when no gradient is recorded.
+            Not yet divided by 4: the patchifier does that.
         """
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be (B, N, 3, H, W), got {tuple(images.shape)}")
         B, N = images.shape[:2]
         x = images.reshape(B * N, *images.shape[2:])
+        if not torch.is_grad_enabled():
+            # inference runs channels-last: oneDNN's convolutions are faster on it (the context
+            # encoder 2x on CPU), the norm has a channels-last kernel, and the VO's feature
+            # buffers store channels-last maps without a transpose. Training keeps the
+            # contiguous layout: the norm's kernel is forward-only, and forward + backward
+            # measured the same either way on a tiny clip (10 frames of 96x128).
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.relu1(self.norm1(self.conv1(x)))
         x = self.layer2(self.layer1(x))
         x = self.conv2(x)
