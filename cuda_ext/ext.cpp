@@ -12,6 +12,10 @@ TORCH_LIBRARY(autoloop, m) {
         "int radius, Tensor? kept_edges=None) -> (Tensor, Tensor)");
   // include/instance_norm.h
   m.def("instance_norm(Tensor x, float eps) -> Tensor");
+  // include/soft_agg.h
+  m.def("soft_agg_forward(Tensor values, Tensor scores, Tensor group, int num_groups) -> Tensor");
+  m.def("soft_agg_backward(Tensor grad, Tensor values, Tensor scores, Tensor group, Tensor pooled) "
+        "-> (Tensor, Tensor)");
   // include/neighbors.h
   m.def("neighbors(Tensor kk, Tensor jj) -> (Tensor, Tensor)");
   // include/ba.h

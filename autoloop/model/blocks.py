@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from autoloop.ops.instance_norm import instance_norm
+from autoloop.ops.soft_agg import soft_agg
 
 __all__ = [
     "GatedResidual",
@@ -22,7 +23,6 @@ __all__ = [
     "fused_linear",
     "group_inverse",
     "make_norm",
-    "scatter_softmax",
 ]
 
 
@@ -181,29 +181,6 @@ def group_inverse(*keys: torch.Tensor) -> tuple[torch.Tensor, int]:
     return inverse, uniq.shape[0]
 
 
-def scatter_softmax(scores: torch.Tensor, group: torch.Tensor, num_groups: int) -> torch.Tensor:
-    """Softmax over the members of each group, independently per channel.
-
-    Args:
-        scores: (B, E, D).
-        group: (E,) int64 group id of each edge, in [0, num_groups).
-        num_groups: G.
-
-    Returns:
-        (B, E, D) weights that sum to 1 over each group's edges, for every (batch, channel).
-    """
-    B, E, D = scores.shape
-    index = group.view(1, E, 1).expand(B, E, D)
-    # the max only stabilises exp(); softmax does not depend on it, so it carries no gradient
-    shift = scores.new_full((B, num_groups, D), float("-inf"))
-    shift = shift.scatter_reduce(1, index, scores.detach(), reduce="amax", include_self=False)
-    # index_select copies whole (D,) rows (gather with the expanded index reads the same
-    # values element by element, and its backward is a contended scatter on CPU)
-    expo = torch.exp(scores - shift.index_select(1, group))
-    total = expo.new_zeros((B, num_groups, D)).index_add(1, group, expo)
-    return expo / total.index_select(1, group)
-
-
 class SoftAgg(nn.Module):
     """Soft aggregation over groups of edges (DPVO's ``SoftAgg``).
 
@@ -234,7 +211,5 @@ class SoftAgg(nn.Module):
         if num_groups is None:
             num_groups = int(group.max().item()) + 1 if group.numel() else 0
         values, scores = fused_linear(x, self.f, self.g)  # f and g read the same x
-        weights = scatter_softmax(scores, group, num_groups)
-        weighted = values * weights  # under autocast in the products' dtype, not x's
-        pooled = weighted.new_zeros((x.shape[0], num_groups, x.shape[2])).index_add(1, group, weighted)
+        pooled = soft_agg(values, scores, group, num_groups)  # under autocast in the products' dtype
         return self.h(pooled).index_select(1, group)
