@@ -82,7 +82,9 @@ class BasicEncoder4(nn.Module):
             # buffers store channels-last maps without a transpose. Training keeps the
             # contiguous layout: the norm's kernel is forward-only, and forward + backward
             # measured the same either way on a tiny clip (10 frames of 96x128).
-            x = x.contiguous(memory_format=torch.channels_last)
+            # clone, not contiguous(): a permuted HWC image already "is" channels-last with a
+            # batch stride oneDNN does not take as such (its output would come back NCHW)
+            x = x.clone(memory_format=torch.channels_last)
         x = self.relu1(self.norm1(self.conv1(x)))
         x = self.layer2(self.layer1(x))
         x = self.conv2(x)

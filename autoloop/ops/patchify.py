@@ -102,5 +102,6 @@ def patchify(fmap: torch.Tensor, coords: torch.Tensor, radius: int) -> torch.Ten
     _check(fmap, coords, radius)
     if _kernel_ready(fmap):
         coords = coords.detach().to(opmath_dtype(fmap.dtype)).contiguous()
-        return torch.ops.autoloop.patchify_forward(fmap.contiguous(), coords, int(radius))
+        # the CPU kernel reads any strides: a channels-last map is not transposed whole
+        return torch.ops.autoloop.patchify_forward(fmap, coords, int(radius))
     return patchify_reference(fmap, coords, int(radius))

@@ -16,6 +16,12 @@ inline A tap(const scalar_t* plane, int64_t row, int64_t col, int64_t H, int64_t
   return (row >= 0 && row < H && col >= 0 && col < W) ? static_cast<A>(plane[row * W + col]) : A(0);
 }
 
+// The same tap of a map with any strides (row stride sh, column stride sw).
+template <typename scalar_t, typename A = at::opmath_type<scalar_t>>
+inline A tap(const scalar_t* plane, int64_t row, int64_t col, int64_t H, int64_t W, int64_t sh, int64_t sw) {
+  return (row >= 0 && row < H && col >= 0 && col < W) ? static_cast<A>(plane[row * sh + col * sw]) : A(0);
+}
+
 void check_inputs(const at::Tensor& fmap, const at::Tensor& coords, int64_t radius) {
   AUTOLOOP_CHECK_CPU(fmap);
   AUTOLOOP_CHECK_CPU(coords);
@@ -32,9 +38,12 @@ void check_inputs(const at::Tensor& fmap, const at::Tensor& coords, int64_t radi
 
 at::Tensor patchify_forward_cpu(const at::Tensor& fmap_in, const at::Tensor& coords_in, int64_t radius) {
   check_inputs(fmap_in, coords_in, radius);
-  const auto fmap = fmap_in.contiguous();
+  // read in place with its strides: a channels-last map (the inference encoders' output)
+  // would otherwise be transposed whole for a few windows
+  const auto& fmap = fmap_in;
   const auto coords = coords_in.contiguous();
   const int64_t B = fmap.size(0), C = fmap.size(1), H = fmap.size(2), W = fmap.size(3);
+  const int64_t sb = fmap.stride(0), sc = fmap.stride(1), sh = fmap.stride(2), sw = fmap.stride(3);
   const int64_t M = coords.size(1), D = 2 * radius + 1;
   auto out = at::empty({B, M, C, D, D}, fmap.options());
 
@@ -51,15 +60,15 @@ at::Tensor patchify_forward_cpu(const at::Tensor& fmap_in, const at::Tensor& coo
         const A fx = x - x0, fy = y - y0;
         const int64_t col0 = static_cast<int64_t>(x0) - radius, row0 = static_cast<int64_t>(y0) - radius;
         for (int64_t c = 0; c < C; ++c) {
-          const scalar_t* plane = fmap_p + (b * C + c) * H * W;
+          const scalar_t* plane = fmap_p + b * sb + c * sc;
           scalar_t* dst = out_p + (bm * C + c) * D * D;
           for (int64_t i = 0; i < D; ++i) {
             for (int64_t j = 0; j < D; ++j) {
               const int64_t r = row0 + i, q = col0 + j;
-              dst[i * D + j] = static_cast<scalar_t>((1 - fy) * (1 - fx) * tap(plane, r, q, H, W) +
-                                                     (1 - fy) * fx * tap(plane, r, q + 1, H, W) +
-                                                     fy * (1 - fx) * tap(plane, r + 1, q, H, W) +
-                                                     fy * fx * tap(plane, r + 1, q + 1, H, W));
+              dst[i * D + j] = static_cast<scalar_t>((1 - fy) * (1 - fx) * tap(plane, r, q, H, W, sh, sw) +
+                                                     (1 - fy) * fx * tap(plane, r, q + 1, H, W, sh, sw) +
+                                                     fy * (1 - fx) * tap(plane, r + 1, q, H, W, sh, sw) +
+                                                     fy * fx * tap(plane, r + 1, q + 1, H, W, sh, sw));
             }
           }
         }

@@ -66,6 +66,21 @@ def test_kernel_matches_reference(device, dtype, radius):
 
 
 @needs_ext
+@pytest.mark.parametrize("layout", ["channels_last", "transposed", "sliced"])
+def test_kernel_reads_strided_maps(device, layout):
+    fmap, coords = _inputs(device, torch.float64)
+    if layout == "channels_last":
+        strided = fmap.contiguous(memory_format=torch.channels_last)
+    elif layout == "transposed":
+        strided = fmap.transpose(2, 3).contiguous().transpose(2, 3)
+    else:
+        strided = torch.cat([fmap, fmap], dim=3)[..., : fmap.shape[3]]  # rows of stride 2W
+    assert not strided.is_contiguous()
+    torch.testing.assert_close(patchify(strided, coords, 1), patchify_reference(fmap, coords, 1),
+                               rtol=1e-12, atol=1e-12)
+
+
+@needs_ext
 def test_kernel_gradcheck_float64(device):
     fmap, coords = _inputs(device, torch.float64, B=1, C=2, H=6, W=7, M=4)
     fmap.requires_grad_(True)
