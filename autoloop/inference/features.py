@@ -57,10 +57,16 @@ class FeatureMemory:
         return self.imap_.view(-1, self.imap_.shape[-1])
 
     def store(self, slot: int, fmap: torch.Tensor, gmap: torch.Tensor, imap: torch.Tensor) -> None:
-        """Write keyframe ``slot``'s features: fmap (C, h, w), gmap (M, C, P, P), imap (M, D)."""
+        """Write keyframe ``slot``'s features: fmap (1, C, h, w), gmap (M, C, P, P), imap (M, D).
+
+        fmap is best the encoder's channels-last output as it is: both copies then read it
+        in storage order, and the pooling keeps it channels-last (a (C, h, w) slice given a
+        batch axis by ``[None]`` has strides PyTorch no longer takes as channels-last, and
+        its pooling would transpose the whole map first).
+        """
         r = slot % self.memory
-        self.fmap1_[r] = fmap.permute(1, 2, 0)
-        self.fmap2_[r] = F.avg_pool2d(fmap[None].float(), 4, 4)[0].permute(1, 2, 0)
+        self.fmap1_[r] = fmap[0].permute(1, 2, 0)
+        self.fmap2_[r] = F.avg_pool2d(fmap.float(), 4, 4)[0].permute(1, 2, 0)
         self.gmap_[r] = gmap
         self.imap_[r] = imap
 

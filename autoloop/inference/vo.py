@@ -198,7 +198,7 @@ class VisualOdometry:
             patches[:, 2] = torch.median(g.patches_[n - 3:n, :, 2])
         g.patches_[n] = patches
         if self.needs_features:
-            self.features.store(n, fmap[0, 0], gmap[0], imap_p[0, :, :, 0, 0])
+            self.features.store(n, fmap[0], gmap[0], imap_p[0, :, :, 0, 0])
 
         self.counter += 1
         if n > 0 and not self.is_initialized:
@@ -208,8 +208,10 @@ class VisualOdometry:
 
         g.n += 1
         g.m += M
-        g.append_edges(*forward_edges(g.n, M, cfg.patch_lifetime, self.device))
-        g.append_edges(*backward_edges(g.n, M, cfg.patch_lifetime, self.device))
+        # one append (one copy of the hidden states), forward block first as upstream
+        forward_kk, forward_jj = forward_edges(g.n, M, cfg.patch_lifetime, self.device)
+        backward_kk, backward_jj = backward_edges(g.n, M, cfg.patch_lifetime, self.device)
+        g.append_edges(torch.cat([forward_kk, backward_kk]), torch.cat([forward_jj, backward_jj]))
 
         if g.n == cfg.init_frames and not self.is_initialized:
             self.is_initialized = True

@@ -137,7 +137,12 @@ class GatedResidual(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # gate.0 and res.0 read the same x: one (D -> 2D) product instead of two
         gate_in, res_in = fused_linear(x, self.gate[0], self.res[0])
-        return x + torch.sigmoid(gate_in) * self.res[2](torch.relu(res_in))
+        if torch.is_grad_enabled():
+            return x + torch.sigmoid(gate_in) * self.res[2](torch.relu(res_in))
+        # inference: the same operations in place in the fused product's output (x is the
+        # caller's, so the sum is not); the numbers are identical
+        res = self.res[2](res_in.relu_())
+        return x + gate_in.sigmoid_().mul_(res)
 
 
 def fused_linear(x: torch.Tensor, *layers: nn.Linear) -> tuple[torch.Tensor, ...]:

@@ -7,6 +7,7 @@ stride 2) and a 1×1 output convolution, so an H×W image gives an H/4 × W/4 fe
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from autoloop.model.blocks import ResidualBlock, make_norm
@@ -61,11 +62,14 @@ class BasicEncoder4(nn.Module):
             if isinstance(module, nn.Conv2d):
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
         """Encode a batch of normalised image sequences.
 
         Args:
             images: (B, N, 3, H, W) normalised images (see :func:`normalize_images`).
+            scale: factor on the output, folded into the last (1×1) convolution's weight and
+                bias instead of a pass over the map; for a power of two (the patchifier's
+                1/4) the result is bit-identical to scaling the output.
 
         Returns:
             (B, N, output_dim, ceil(H/4), ceil(W/4)) features (exactly H/4 × W/4 when H and W
@@ -87,5 +91,8 @@ class BasicEncoder4(nn.Module):
             x = x.clone(memory_format=torch.channels_last)
         x = self.relu1(self.norm1(self.conv1(x)))
         x = self.layer2(self.layer1(x))
-        x = self.conv2(x)
+        if scale == 1.0:
+            x = self.conv2(x)
+        else:
+            x = F.conv2d(x, self.conv2.weight * scale, self.conv2.bias * scale)
         return x.view(B, N, *x.shape[1:])

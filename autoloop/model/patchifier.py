@@ -118,7 +118,7 @@ class Patchifier(nn.Module):
         Returns:
             fmap (B, N, 128, h, w) and imap (B, N, D, h, w), h, w = H/4, W/4.
         """
-        return self.fnet(images) / 4.0, self.inet(images) / 4.0
+        return self.fnet(images, scale=0.25), self.inet(images, scale=0.25)
 
     def select_centroids(
         self,

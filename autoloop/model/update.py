@@ -119,16 +119,20 @@ class Update(nn.Module):
             raise ValueError(f"Update: corr must have {self.corr_dim} features, got {tuple(corr.shape)}")
         if edges is None:
             edges = EdgeIndex.build(ii, jj, kk)
-        net = self.norm(net + inp + self.corr(corr))
+        # Without autograd every sum goes in place into a tensor made here: the same numbers
+        # (same operands, same order), no fresh (E, D) buffer per step. At DPVO's edge
+        # counts each buffer is ~10 MB, and first-touching new memory cost more than the sum.
+        add = torch.Tensor.add_ if not torch.is_grad_enabled() else torch.add
+        net = self.norm(add(net + inp, self.corr(corr)))
 
         has_prev = edges.has_prev.to(net.dtype).view(1, -1, 1)
         has_next = edges.has_next.to(net.dtype).view(1, -1, 1)
         # the mask multiplies the gathered INPUT: an edge without a neighbour still gets c(0)
-        net = net + self.c1(has_prev * net.index_select(1, edges.prev_edge.clamp(min=0)))
-        net = net + self.c2(has_next * net.index_select(1, edges.next_edge.clamp(min=0)))
+        net = add(net, self.c1(has_prev * net.index_select(1, edges.prev_edge.clamp(min=0))))
+        net = add(net, self.c2(has_next * net.index_select(1, edges.next_edge.clamp(min=0))))
 
-        net = net + self.agg_kk(net, edges.patch_group, edges.n_patch_groups)
-        net = net + self.agg_ij(net, edges.pair_group, edges.n_pair_groups)
+        net = add(net, self.agg_kk(net, edges.patch_group, edges.n_patch_groups))
+        net = add(net, self.agg_ij(net, edges.pair_group, edges.n_pair_groups))
 
         net = self.gru(net)
         return (net, *self.heads(net))
