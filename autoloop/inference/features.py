@@ -29,18 +29,21 @@ class FeatureMemory:
         feature_hw: (h, w) of the 1/4-resolution feature maps.
         dim: context feature size D; match_dim: matching feature size (128); patch_size: P.
         device, dtype: storage.
+        match_dtype: storage of the matching features (pyramid and patch windows), when it
+            differs from ``dtype``: the precision the correlation kernel reads.
     """
 
     def __init__(self, memory: int, patches_per_frame: int, feature_hw: tuple[int, int], dim: int,
-                 match_dim: int, patch_size: int, device: torch.device, dtype: torch.dtype):
+                 match_dim: int, patch_size: int, device: torch.device, dtype: torch.dtype,
+                 match_dtype: torch.dtype | None = None):
         h, w = feature_hw
         self.memory, self.M, self.P = memory, patches_per_frame, patch_size
-        opts = dict(device=device, dtype=dtype)
-        self.imap_ = torch.zeros(memory, patches_per_frame, dim, **opts)
-        self.gmap_ = torch.zeros(memory, patches_per_frame, match_dim, patch_size, patch_size, **opts)
+        match = dict(device=device, dtype=dtype if match_dtype is None else match_dtype)
+        self.imap_ = torch.zeros(memory, patches_per_frame, dim, device=device, dtype=dtype)
+        self.gmap_ = torch.zeros(memory, patches_per_frame, match_dim, patch_size, patch_size, **match)
         # (memory, h, w, C) storage, read as (1, memory, C, h, w) channels-last views
-        self.fmap1_ = torch.zeros(memory, h, w, match_dim, **opts)
-        self.fmap2_ = torch.zeros(memory, h // 4, w // 4, match_dim, **opts)
+        self.fmap1_ = torch.zeros(memory, h, w, match_dim, **match)
+        self.fmap2_ = torch.zeros(memory, h // 4, w // 4, match_dim, **match)
 
     def pyramid(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(1, memory, C, h, w) and (1, memory, C, h/4, w/4) views (channels-last storage)."""

@@ -142,8 +142,11 @@ class VisualOdometry:
         hidden_dim = self.dim if self.needs_features else 0
         self.graph = PatchGraph(cfg.buffer_size, cfg.patches_per_frame, self.P, hidden_dim, self.device, hidden)
         if self.needs_features:
+            # the matching features in the precision the correlation kernel reads: half types
+            # on CUDA; float32 on CPU, whose kernel widens half maps on every call
+            match = self.dtype if self.device.type == "cuda" else torch.float32
             self.features = FeatureMemory(cfg.feature_memory, cfg.patches_per_frame, (H // 4, W // 4), self.dim,
-                                          128, self.P, self.device, self.dtype)
+                                          128, self.P, self.device, self.dtype, match_dtype=match)
 
     def _autocast(self):
         if self.dtype == torch.float32:

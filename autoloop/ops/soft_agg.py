@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from autoloop.ops._backend import extension_for, log_fallback, register_op
+from autoloop.ops._backend import HALF_DTYPES, extension_for, log_fallback, register_op
 
 __all__ = ["soft_agg", "soft_agg_reference", "scatter_softmax"]
 
@@ -31,7 +31,8 @@ def soft_agg(values: torch.Tensor, scores: torch.Tensor, group: torch.Tensor, nu
         num_groups: G.
 
     Runs ``torch.ops.autoloop.soft_agg_forward`` (differentiable) for float32 / float64 CPU
-    tensors, else :func:`soft_agg_reference`.
+    tensors and for float16 / bfloat16 ones widened to float32 (the result rounded once to
+    their dtype), else :func:`soft_agg_reference`.
     """
     if values.dim() != 3 or scores.shape != values.shape or group.shape != (values.shape[1],):
         raise ValueError(f"soft_agg: values and scores must be (B, E, D) and group (E,), got "
@@ -39,6 +40,9 @@ def soft_agg(values: torch.Tensor, scores: torch.Tensor, group: torch.Tensor, nu
     if values.device.type != "cpu":
         log_fallback("soft_agg", f"no {values.device.type} kernel", level=20)
         return soft_agg_reference(values, scores, group, num_groups)
+    if values.dtype in HALF_DTYPES and scores.dtype == values.dtype:
+        # half products (autocast): pool in float32 (the softmax wants it anyway), round once
+        return soft_agg(values.float(), scores.float(), group, num_groups).to(values.dtype)
     if values.dtype not in (torch.float32, torch.float64) or scores.dtype != values.dtype:
         log_fallback("soft_agg", f"dtype {values.dtype} has no kernel")
         return soft_agg_reference(values, scores, group, num_groups)

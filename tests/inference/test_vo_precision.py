@@ -44,7 +44,10 @@ def test_reduced_precision_run_stays_close_to_fp32(tmp_path, precision):
                             seq.intrinsics, seed=3, update=update)
         for i in range(8):
             vo.track(float(i), seq.load_image(i))
-        assert vo.is_initialized and vo.features.fmap1_.dtype == (torch.float32 if p == "fp32" else torch.bfloat16)
+        low = torch.float32 if p == "fp32" else torch.bfloat16
+        # context features in the compute dtype; matching features in float32 on CPU, the
+        # precision its correlation kernel reads
+        assert vo.is_initialized and vo.features.imap_.dtype == low and vo.features.fmap1_.dtype == torch.float32
         runs[p] = (update.deltas, vo.graph.poses_[:8].clone())
     (ref, ref_poses), (low, low_poses) = runs["fp32"], runs[precision]
     assert len(ref) == len(low) == 7 + 12  # 7 probes, 12 initial rounds

@@ -106,3 +106,15 @@ def test_bad_group_is_named():
 def test_bad_shapes_are_named():
     with pytest.raises(ValueError, match=r"\(B, E, D\)"):
         soft_agg(torch.zeros(3, 4), torch.zeros(3, 4), torch.zeros(3, dtype=torch.long), 1)
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_inputs_pool_in_float32_and_round_once(dtype):
+    values, scores, group, G = _problem(B=1, E=200, D=48, G=20, seed=6)
+    values, scores = values.to(dtype), scores.to(dtype)
+    exact = _by_definition(values.double(), scores.double(), group, G)
+    got = soft_agg(values, scores, group, G)
+    assert got.dtype == dtype
+    unit = 2.0**-8 if dtype == torch.bfloat16 else 2.0**-11
+    assert float((got.double() - exact).abs().max()) <= unit * float(exact.abs().max()) + 1e-6
