@@ -16,6 +16,7 @@ from typing import Literal
 
 import torch
 
+from autoloop.model.precision import cpu_has_native_bf16
 
 __all__ = ["VOConfig", "resolve_precision", "PRECISIONS"]
 
@@ -54,12 +55,12 @@ class VOConfig:
     motion_damping: float = 0.5
     #: CENTROID_SEL_STRAT: "RANDOM" or "GRADIENT_BIAS" patch centres
     centroid_sel_strat: Literal["RANDOM", "GRADIENT_BIAS"] = "RANDOM"
-    #: arithmetic of encoders, feature buffers, correlation and update operator: "auto"
-    #: (fp16 on CUDA as DPVO's MIXED_PRECISION; fp32 on CPUs), "fp32", "bf16", "fp16"; BA is
-    #: always float32. "auto" does not pick bf16 on a CPU even with native bf16 (AMX): measured
-    #: on such a CPU, the whole VO ran slower in bf16 (0.30-0.33 frames/s) than in fp32 (0.38)
-    #: although bf16 products ran 4.6x faster, because the encoders convert around every
-    #: normalisation; "bf16" asks for it explicitly
+    #: arithmetic of encoders, context features and update operator: "auto" (fp16 on CUDA as
+    #: DPVO's MIXED_PRECISION; on a CPU bf16 where it has native bf16 products (AMX or
+    #: avx512_bf16, confirmed by a short timed product), else fp32), "fp32", "bf16", "fp16".
+    #: BA and poses are always float32; on CPUs the matching features and the correlation
+    #: too (the kernel's precision). Measured at 480x640 on a 2-core AMX CPU: 2.8 frames/s in
+    #: bf16, 1.8-2.0 in fp32
     precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
     #: keyframes collected before the graph is first optimised (upstream: 8)
     init_frames: int = 8
@@ -123,5 +124,5 @@ def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype
     if precision == "auto":
         if device.type == "cuda":
             return torch.float16
-        return torch.float32  # see VOConfig.precision: bf16 autocast does not pay off end to end on CPUs
+        return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else torch.float32
     return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]

@@ -12,7 +12,7 @@ keyframe_flow_beta: 0.5    # keyframe flow = 0.5 full-motion + 0.5 translation-o
 motion_model: DAMPED_LINEAR  # DAMPED_LINEAR | CONSTANT_POSE (MOTION_MODEL)
 motion_damping: 0.5        # extrapolate 0.5 x last relative motion x timestamp-gap ratio (MOTION_DAMPING)
 centroid_sel_strat: RANDOM # RANDOM | GRADIENT_BIAS patch centres (CENTROID_SEL_STRAT)
-precision: auto            # auto | fp32 | bf16 | fp16 (auto: fp16 on CUDA, fp32 on CPUs; bf16 was slower end to end even on an AMX CPU)
+precision: auto            # auto | fp32 | bf16 | fp16 (auto: fp16 on CUDA; bf16 on CPUs with native bf16 (AMX), else fp32)
 init_frames: 8             # keyframes before the first optimisation
 init_iterations: 12        # update rounds at initialisation
 final_iterations: 12       # update rounds in finish()

@@ -55,3 +55,15 @@ def test_reduced_precision_run_stays_close_to_fp32(tmp_path, precision):
         assert float((a - b).norm() / a.norm()) < 0.04
     assert float((ref_poses - low_poses).abs().max()) < 1e-2
     assert float((ref_poses - low_poses).abs().max()) > 0  # the low-precision path really ran
+
+
+def test_auto_precision_follows_the_hardware(monkeypatch):
+    import autoloop.inference.config as config
+
+    for native, expected in ((True, torch.bfloat16), (False, torch.float32)):
+        monkeypatch.setattr(config, "cpu_has_native_bf16", lambda native=native: native)
+        assert config.resolve_precision("auto", "cpu") == expected
+    assert config.resolve_precision("auto", "cuda") == torch.float16
+    assert config.resolve_precision("fp32", "cpu") == torch.float32
+    with pytest.raises(ValueError, match="precision must be one of"):
+        config.resolve_precision("fp8", "cpu")
