@@ -81,3 +81,11 @@ def test_contiguous_input_keeps_its_layout():
 def test_rejects_wrong_rank():
     with pytest.raises(ValueError, match=r"\(N, C, H, W\)"):
         instance_norm(torch.zeros(3, 4, 5))
+
+
+@needs_ext
+def test_opcheck():
+    x = _map((2, 8, 6, 5), 5)
+    with torch.no_grad():
+        instance_norm(x)  # registers the fake implementation
+    torch.library.opcheck(torch.ops.autoloop.instance_norm.default, (x, 1e-5))

@@ -118,3 +118,14 @@ def test_half_inputs_pool_in_float32_and_round_once(dtype):
     assert got.dtype == dtype
     unit = 2.0**-8 if dtype == torch.bfloat16 else 2.0**-11
     assert float((got.double() - exact).abs().max()) <= unit * float(exact.abs().max()) + 1e-6
+
+
+@needs_ext
+def test_opcheck():
+    values, scores, group, G = _problem(B=1, E=30, D=12, G=6, seed=7, dtype=torch.float32)
+    soft_agg(values, scores, group, G)  # registers fake and autograd implementations
+    torch.library.opcheck(torch.ops.autoloop.soft_agg_forward.default,
+                          (values.requires_grad_(True), scores.requires_grad_(True), group, G))
+    pooled = soft_agg(values.detach(), scores.detach(), group, G)
+    torch.library.opcheck(torch.ops.autoloop.soft_agg_backward.default,
+                          (torch.randn_like(pooled), values.detach(), scores.detach(), group, pooled))
