@@ -23,9 +23,21 @@ namespace {
 
 using autoloop::simd::Vec;
 
+// One (batch, group) job: its batch index and the group's member edges.
+struct Job {
+  int64_t batch;
+  const int64_t* members;
+  int64_t count;
+};
+
 // Edges of each group in edge order: members[start[g] .. start[g + 1]).
 struct Buckets {
   std::vector<int64_t> start, members;
+  // job = batch * G + group
+  Job job(int64_t job, int64_t G) const {
+    const int64_t g = job % G;
+    return {job / G, members.data() + start[g], start[g + 1] - start[g]};
+  }
 };
 
 Buckets bucket(const int64_t* group, int64_t E, int64_t G) {
@@ -77,9 +89,7 @@ void forward_kernel(Rows<const T> v, Rows<const T> s, T* out, int64_t B, int64_t
   using V = Vec<T>;
   autoloop::parallel_for(0, B * G, 8, [&](int64_t begin, int64_t end) {
     for (int64_t job = begin; job < end; ++job) {
-      const int64_t b = job / G, g = job % G;
-      const int64_t* m = k.members.data() + k.start[g];
-      const int64_t count = k.start[g + 1] - k.start[g];
+      const auto [b, m, count] = k.job(job, G);
       T* y = out + job * D;
       if (count == 0) {
         std::fill(y, y + D, T(0));
@@ -118,9 +128,7 @@ void backward_kernel(const T* grad, Rows<const T> v, Rows<const T> s, const T* p
   using V = Vec<T>;
   autoloop::parallel_for(0, B * G, 8, [&](int64_t begin, int64_t end) {
     for (int64_t job = begin; job < end; ++job) {
-      const int64_t b = job / G, g = job % G;
-      const int64_t* m = k.members.data() + k.start[g];
-      const int64_t count = k.start[g + 1] - k.start[g];
+      const auto [b, m, count] = k.job(job, G);
       if (count == 0) continue;
       const T* gy = grad + job * D;
       const T* y = pooled + job * D;
