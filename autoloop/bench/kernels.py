@@ -23,7 +23,8 @@ frames, 80 patches), for the matching features (128 channels, radius 1) and the 
 features (384 channels, radius 0). BA runs the inference settings (2 iterations, ep 1,
 default bounds, reset) and the training settings (1 iteration, ep 10, bounds, clamp), 13 and
 15 frames with the first pose fixed; the kernel has no backward (training differentiates
-``ba_reference``), whose forward + backward is reported for scale.
+``ba_reference``), whose forward + backward is reported for scale. With the references,
+the network-block kernels too (``autoloop.bench.kernels_blocks``: soft_agg, instance_norm).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from typing import Callable
 
 import torch
 
+from autoloop.bench.kernels_blocks import bench_instance_norm, bench_soft_agg
 from autoloop.geometry import SE3
 from autoloop.geometry.patch_transform import transform_patches
 
@@ -343,7 +345,7 @@ def run(args) -> dict:
         "openmp_compiled": bool(ext is not None and hasattr(ext, "openmp_compiled") and ext.openmp_compiled()),
         "extension_loaded": backend_info()["extension_loaded"],
         "repeats": args.repeats,
-        "corr": {}, "patchify": {}, "ba": {},
+        "corr": {}, "patchify": {}, "ba": {}, "soft_agg": {},
     }
     training_ba = dict(iterations=1, ep=10.0, lmbda=1e-4, bounds=(-64.0, -64.0, WIDTH + 64.0, HEIGHT + 64.0),
                        max_residual=250.0, depth_update="clamp")
@@ -355,6 +357,10 @@ def run(args) -> dict:
         result["patchify"][size] = _bench_patchify(frames, per_frame, args.repeats, reference)
         config = inference_ba if size == "inference" else training_ba
         result["ba"][size] = _bench_ba(graph, per_frame, config, 1, args.repeats, reference)
+        if reference:
+            result["soft_agg"][size] = bench_soft_agg(graph, args.repeats, _paired, _round)
+    if reference:
+        result["instance_norm"] = bench_instance_norm(args.repeats, _paired, _round)
     mm_rates.append(mm_flops / _median_time(mm, args.repeats) / 1e9)
     mm_gflops = statistics.median(mm_rates)
     result["matmul_fp32_2048_gflops"] = _round(mm_gflops)
