@@ -89,3 +89,15 @@ def test_opcheck():
     with torch.no_grad():
         instance_norm(x)  # registers the fake implementation
     torch.library.opcheck(torch.ops.autoloop.instance_norm.default, (x, 1e-5))
+
+
+@needs_ext
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_input_normalises_in_float32_and_rounds_once(dtype):
+    x = _map((1, 16, 30, 40), 6).to(dtype)
+    with torch.no_grad():
+        got = instance_norm(x)
+    assert got.dtype == dtype and got.is_contiguous(memory_format=torch.channels_last)
+    exact = _by_definition(x.double(), 1e-5)
+    unit = 2.0**-8 if dtype == torch.bfloat16 else 2.0**-11
+    assert float((got.double() - exact).abs().max()) <= unit * float(exact.abs().max())
