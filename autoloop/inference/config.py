@@ -16,12 +16,9 @@ from typing import Literal
 
 import torch
 
-from autoloop.model.precision import cpu_has_native_bf16
+from autoloop.model.precision import PRECISIONS, autocast_dtype
 
 __all__ = ["VOConfig", "resolve_precision", "PRECISIONS"]
-
-#: accepted values of ``VOConfig.precision``
-PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
 @dataclass(frozen=True)
@@ -117,12 +114,6 @@ class VOConfig:
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> torch.dtype:
-    """The compute dtype for ``precision`` on ``device`` (see ``VOConfig.precision``)."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    device = torch.device(device)
-    if precision == "auto":
-        if device.type == "cuda":
-            return torch.float16
-        return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else torch.float32
-    return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+    """The compute dtype for ``precision`` on ``device`` (see ``VOConfig.precision``): the
+    network's own rule (:func:`autoloop.model.precision.autocast_dtype`), float32 without autocast."""
+    return autocast_dtype(precision, device) or torch.float32

@@ -4,8 +4,8 @@
 * ``"bf16"`` / ``"fp16"``: autocast to that dtype.
 * ``"auto"``: on CUDA fp16 (as DPVO runs on GPUs); on a CPU bf16 only where it has native
   bf16 matrix units (``amx_bf16`` or ``avx512_bf16`` among the ``/proc/cpuinfo`` flags: there
-  bf16 products run several times faster than fp32) AND a short timed product confirms it
-  (as ``autoloop.inference.config`` decides for the VO), else fp32. A CPU without them
+  bf16 products run several times faster than fp32) AND a short timed product confirms it,
+  else fp32. The VO (``autoloop.inference.config.resolve_precision``) uses the same rule. A CPU without them
   emulates bf16 products at a fraction of the fp32 rate, so ``auto`` never picks it there.
 
 Autocast covers the encoders and the update operator only; geometry (coordinates, poses, BA)

@@ -59,9 +59,10 @@ def test_reduced_precision_run_stays_close_to_fp32(tmp_path, precision):
 
 def test_auto_precision_follows_the_hardware(monkeypatch):
     import autoloop.inference.config as config
+    import autoloop.model.precision as precision
 
     for native, expected in ((True, torch.bfloat16), (False, torch.float32)):
-        monkeypatch.setattr(config, "cpu_has_native_bf16", lambda native=native: native)
+        monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda native=native: native)
         assert config.resolve_precision("auto", "cpu") == expected
     assert config.resolve_precision("auto", "cuda") == torch.float16
     assert config.resolve_precision("fp32", "cpu") == torch.float32
