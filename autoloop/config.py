@@ -24,7 +24,21 @@ import yaml
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping", "to_dict", "save_config", "parse_overrides"]
+__all__ = ["ConfigError", "REPO_ROOT", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping",
+           "resolve_config_path", "to_dict", "save_config", "parse_overrides"]
+
+#: the source checkout the package was installed from (editable install): configs/ lives there
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def resolve_config_path(path: str | Path | None) -> Path | None:
+    """``path`` as given when it is absolute or exists from the working folder; else, when it
+    names a file of the repository (``configs/vo/fast.yaml``), that file: the shipped configs
+    then work from any folder."""
+    if path is None or Path(path).is_absolute() or Path(path).exists():
+        return path
+    in_repo = REPO_ROOT / path
+    return in_repo if in_repo.exists() else path
 
 # `X | Y` annotations evaluate to types.UnionType (Python >= 3.10, which setup.py requires)
 _UNION_ORIGINS = (typing.Union, types.UnionType)

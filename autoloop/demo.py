@@ -27,9 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from autoloop.config import REPO_ROOT
+
 __all__ = ["DemoConfig", "main"]
 
-REPO = Path(__file__).resolve().parents[1]
 
 #: training scenes (revisiting paths, so the loop database has pairs) and held-out scenes
 TRAIN_SCENES = (("room", "loop"), ("street", "figure8"), ("room", "back_and_forth"))
@@ -86,7 +87,7 @@ def build_loops(cfg: DemoConfig, root: Path) -> Path:
     from autoloop.loops.build import main as build_main
     from autoloop.loops.config import LoopConfig
 
-    loops_cfg = load_config(LoopConfig, REPO / "configs" / "loops.yaml")
+    loops_cfg = load_config(LoopConfig, REPO_ROOT / "configs" / "loops.yaml")
     return build_main(loops_cfg, root, cfg.out / "loops.db", report=True, progress=True)
 
 
@@ -112,7 +113,7 @@ def finetune(cfg: DemoConfig, train_root: Path, db_path: Path, weights: Path) ->
     from autoloop.train import main as train_main
     from autoloop.train.checkpoints import list_checkpoints
 
-    train_cfg = load_train_config(REPO / "configs" / "finetune_tiny.yaml", [f"steps={cfg.train_steps}"])
+    train_cfg = load_train_config(REPO_ROOT / "configs" / "finetune_tiny.yaml", [f"steps={cfg.train_steps}"])
     run_dir = cfg.out / "finetune"
     train_cfg = dataclasses.replace(train_cfg, data_roots=[train_root], loops_db=db_path,
                                     weights=weights, out=run_dir, seed=cfg.seed)
@@ -132,7 +133,7 @@ def evaluate(cfg: DemoConfig, heldout_root: Path, name: str, weights: Optional[P
     scenes = sorted(p.parent.relative_to(heldout_root).as_posix() for p in heldout_root.glob("*/*/pose_left.txt"))
     eval_cfg = EvalConfig(dataset="tartanair", root=heldout_root, out=cfg.out / f"eval_{name}", sequences=scenes,
                           weights=weights, trials=1 if oracle else cfg.eval_trials, seed=1234,
-                          vo_config=REPO / "configs" / "vo" / cfg.vo_config, vo_overrides=overrides,
+                          vo_config=REPO_ROOT / "configs" / "vo" / cfg.vo_config, vo_overrides=overrides,
                           oracle=oracle)
     return eval_main(eval_cfg)
 

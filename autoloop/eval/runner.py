@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autoloop.config import load_config, to_dict
+from autoloop.config import load_config, resolve_config_path, to_dict
 from autoloop.eval.config import INDEX_PROTOCOL_DATASETS, EvalConfig
 from autoloop.eval.metrics import EvaluationFailure, ate_from_files, evo_command
 from autoloop.eval.published import paper_column
@@ -42,7 +42,6 @@ from autoloop.utils.io import atomic_write_text
 
 __all__ = ["main", "load_dataset", "build_network", "sequence_folder_name", "RANDOM_WEIGHTS_WARNING"]
 
-REPO = Path(__file__).resolve().parents[2]
 
 RANDOM_WEIGHTS_WARNING = (
     "WARNING: no --weights given: the network has RANDOM weights. The trajectories and ATEs of "
@@ -85,10 +84,7 @@ def build_network(config: EvalConfig):
 def _vo_config(config: EvalConfig):
     from autoloop.inference import VOConfig
 
-    path = config.vo_config
-    if path is not None and not Path(path).is_absolute() and not Path(path).exists() and (REPO / path).exists():
-        path = REPO / path
-    return load_config(VOConfig, path, list(config.vo_overrides))
+    return load_config(VOConfig, resolve_config_path(config.vo_config), list(config.vo_overrides))
 
 
 def _frame_indices(seq, stride: int, max_frames: int | None) -> list[int]:

@@ -220,14 +220,6 @@ def _oracle(cfg: RunVOConfig, source: FrameSource, preprocessor):
     return oracle, seq, rows
 
 
-def _resolve_config(path: Path | None) -> Path | None:
-    """A relative config path that is not under the working directory is looked up in the repository."""
-    if path is None or Path(path).is_absolute() or Path(path).exists():
-        return path
-    in_repo = Path(__file__).resolve().parents[2] / path
-    return in_repo if in_repo.exists() else path
-
-
 def _network(cfg: RunVOConfig):
     from autoloop.inference.api import load_network
 
@@ -238,7 +230,7 @@ def main(cfg: RunVOConfig):
     """Track every frame of ``cfg.images``, write the trajectory (and plot); returns the ``Trajectory``."""
     import torch
 
-    from autoloop.config import load_config
+    from autoloop.config import load_config, resolve_config_path
     from autoloop.data.image_stream import ImagePreprocessor
     from autoloop.inference import VisualOdometry, VOConfig
 
@@ -249,7 +241,7 @@ def main(cfg: RunVOConfig):
     if cfg.weights is None and not cfg.oracle:
         print("WARNING: no --weights: the network has RANDOM weights, the trajectory is meaningless "
               "(pass --weights dpvo.pth)", flush=True)
-    vo_cfg = load_config(VOConfig, _resolve_config(cfg.config), list(cfg.overrides))
+    vo_cfg = load_config(VOConfig, resolve_config_path(cfg.config), list(cfg.overrides))
     net = None if cfg.oracle else _network(cfg)  # the oracle needs no network features
     frames = iter(source)
     try:

@@ -65,9 +65,9 @@ def _run_cli(root: Path, db_path: Path, config, workers: Optional[int]) -> None:
     import subprocess
     import sys
 
-    import autoloop
+    from autoloop.config import REPO_ROOT
 
-    script = Path(autoloop.__file__).resolve().parents[1] / "scripts" / "precompute_loops.py"
+    script = REPO_ROOT / "scripts" / "precompute_loops.py"
     if not script.is_file():
         raise FileNotFoundError(f"{script} not found (the bench runs the command of a source checkout)")
     cmd = [sys.executable, str(script), "--root", str(root), "--out", str(db_path), "--no-progress"]

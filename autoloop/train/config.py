@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable, Literal, Mapping, Optional
 
 
-from autoloop.config import ConfigError, from_dict, merge_mappings, parse_overrides, read_yaml_mapping
+from autoloop.config import REPO_ROOT, ConfigError, from_dict, merge_mappings, parse_overrides, read_yaml_mapping
 from autoloop.curriculum import CurriculumConfig
 
 from autoloop.sampling.config import SamplingConfig
@@ -203,7 +203,7 @@ def _numbers(value: Any) -> Any:
 
 
 #: the repository's configs/ folder (last place a relative curriculum_file is looked up)
-_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+_CONFIGS = REPO_ROOT / "configs"
 
 
 def _find_curriculum_file(name: Any, config_path: Optional[Path], source: str) -> Path:
