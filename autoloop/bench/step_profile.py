@@ -27,7 +27,7 @@ from typing import Callable
 
 import torch
 
-__all__ = ["StageClock", "step_breakdown", "matmul_share", "PRODUCT_OPS", "mm_rate"]
+__all__ = ["StageClock", "module_timers", "network_timers", "step_breakdown", "matmul_share", "PRODUCT_OPS", "mm_rate"]
 
 #: Leaf ATen ops counted as matrix products / convolutions (self time, no double counting).
 PRODUCT_OPS = frozenset({
@@ -41,20 +41,26 @@ STAGES = ("encoders", "correlation", "update", "ba", "losses", "backward")
 
 
 class StageClock:
-    """Accumulates wall and process CPU seconds per named stage (re-entrant per stage)."""
+    """Accumulates wall and process CPU seconds per named stage (re-entrant per stage).
 
-    def __init__(self):
-        self.wall = {name: 0.0 for name in STAGES}
-        self.cpu = {name: 0.0 for name in STAGES}
+    ``enabled = False`` makes every start/stop a no-op (untimed warm-up work).
+    """
+
+    def __init__(self, stages=STAGES):
+        self.wall = dict.fromkeys(stages, 0.0)
+        self.cpu = dict.fromkeys(stages, 0.0)
         self._open: dict = {}
+        self.enabled = True
 
     def start(self, name: str) -> None:
-        self._open[name] = (time.perf_counter(), time.process_time())
+        if self.enabled:
+            self._open[name] = (time.perf_counter(), time.process_time())
 
     def stop(self, name: str) -> None:
-        wall, cpu = self._open.pop(name)
-        self.wall[name] += time.perf_counter() - wall
-        self.cpu[name] += time.process_time() - cpu
+        if name in self._open:
+            wall, cpu = self._open.pop(name)
+            self.wall[name] += time.perf_counter() - wall
+            self.cpu[name] += time.process_time() - cpu
 
     @contextmanager
     def stage(self, name: str):
@@ -73,12 +79,27 @@ class StageClock:
 
 
 @contextmanager
-def _instrumented(net, clock: StageClock):
-    """Install the stage timers on ``net`` (this instance only) for the duration."""
+def module_timers(clock: StageClock, modules):
+    """Count every forward of each ``(module, stage name)`` towards that stage, for the duration."""
     handles = []
-    for module, name in ((net.patchify.fnet, "encoders"), (net.patchify.inet, "encoders"), (net.update, "update")):
+    for module, name in modules:
         handles.append(module.register_forward_pre_hook(lambda m, a, name=name: clock.start(name)))
         handles.append(module.register_forward_hook(lambda m, a, out, name=name: clock.stop(name)))
+    try:
+        yield
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
+def network_timers(net):
+    """The ``(module, stage)`` pairs of a DPVO network: both encoders and the update operator."""
+    return ((net.patchify.fnet, "encoders"), (net.patchify.inet, "encoders"), (net.update, "update"))
+
+
+@contextmanager
+def _instrumented(net, clock: StageClock):
+    """Install the stage timers on ``net`` (this instance only) for the duration."""
     original_ba = net.ba_step
     original_init = net.init_state  # bound method; the instance attribute below shadows it
 
@@ -90,10 +111,9 @@ def _instrumented(net, clock: StageClock):
     net.ba_step = _TimedCall(original_ba, clock.timed("ba", original_ba))
     net.init_state = init_state
     try:
-        yield
+        with module_timers(clock, network_timers(net)):
+            yield
     finally:
-        for handle in handles:
-            handle.remove()
         net.ba_step = original_ba
         del net.init_state
 

@@ -30,7 +30,7 @@ import time
 
 import torch
 
-from autoloop.bench.step_profile import mm_rate
+from autoloop.bench.step_profile import StageClock, mm_rate, module_timers, network_timers
 
 __all__ = ["add_arguments", "run"]
 
@@ -64,33 +64,6 @@ def _sequence(frames: int, height: int, width: int, seed: int):
     return images, [0.1 * i for i in range(frames)], intrinsics
 
 
-class _Clock:
-    def __init__(self):
-        self.wall = dict.fromkeys(STAGES, 0.0)
-        self.cpu = dict.fromkeys(STAGES, 0.0)
-        self._open = {}
-        self.enabled = False
-
-    def start(self, name):
-        if self.enabled:
-            self._open[name] = (time.perf_counter(), time.process_time())
-
-    def stop(self, name):
-        if self.enabled and name in self._open:
-            wall, cpu = self._open.pop(name)
-            self.wall[name] += time.perf_counter() - wall
-            self.cpu[name] += time.process_time() - cpu
-
-    def wrap(self, name, fn):
-        def wrapper(*args, **kwargs):
-            self.start(name)
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                self.stop(name)
-        return wrapper
-
-
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark (see the module docstring); returns the JSON-ready result."""
     import autoloop.inference.vo as vo_module
@@ -114,42 +87,37 @@ def run(args: argparse.Namespace) -> dict:
     rates_before = [mm_rate(torch.float32)] + ([mm_rate(dtype)] if dtype != torch.float32 else [])
 
     vo = VisualOdometry(net, cfg, intrinsics, device=device, seed=args.seed)
-    clock = _Clock()
-    handles = []
-    for module, name in ((vo.net.patchify.fnet, "encoders"), (vo.net.patchify.inet, "encoders"),
-                         (vo.net.update, "update")):
-        handles.append(module.register_forward_pre_hook(lambda m, a, name=name: clock.start(name)))
-        handles.append(module.register_forward_hook(lambda m, a, out, name=name: clock.stop(name)))
+    clock = StageClock(STAGES)
+    clock.enabled = False
     original_ba = vo_module.ba
-    vo_module.ba = clock.wrap("ba", original_ba)  # the round's BA call, for this run only
+    vo_module.ba = clock.timed("ba", original_ba)  # the round's BA call, for this run only
     counted = max(0, min(args.count_frames, args.frames // 4))
     timed_frames, wall, cpu, flops = 0, 0.0, 0.0, 0
     wrapped = False
     try:
-        for index, (stamp, image) in enumerate(zip(stamps, images)):
-            if not wrapped and vo.features is not None:  # allocated by the first track()
-                vo.features.correlation = clock.wrap("correlation", vo.features.correlation)
-                wrapped = True
-            if index >= args.frames - counted:  # FLOPs of the last frames (not timed)
-                clock.enabled = False
-                counter = _counter()
-                with counter:
-                    vo.track(stamp, image)
-                flops += counter.get_total_flops()
-                continue
-            clock.enabled = vo.is_initialized
-            w, c = time.perf_counter(), time.process_time()
-            vo.track(stamp, image)
-            if clock.enabled:
-                wall += time.perf_counter() - w
-                cpu += time.process_time() - c
-                timed_frames += 1
-        clock.enabled = False
-        trajectory = vo.finish()
+        with module_timers(clock, network_timers(vo.net)):
+            for index, (stamp, image) in enumerate(zip(stamps, images)):
+                if not wrapped and vo.features is not None:  # allocated by the first track()
+                    vo.features.correlation = clock.timed("correlation", vo.features.correlation)
+                    wrapped = True
+                if index >= args.frames - counted:  # FLOPs of the last frames (not timed)
+                    clock.enabled = False
+                    counter = _counter()
+                    with counter:
+                        vo.track(stamp, image)
+                    flops += counter.get_total_flops()
+                    continue
+                clock.enabled = vo.is_initialized
+                w, c = time.perf_counter(), time.process_time()
+                vo.track(stamp, image)
+                if clock.enabled:
+                    wall += time.perf_counter() - w
+                    cpu += time.process_time() - c
+                    timed_frames += 1
+            clock.enabled = False
+            trajectory = vo.finish()
     finally:
         vo_module.ba = original_ba
-        for handle in handles:
-            handle.remove()
 
     per = max(timed_frames, 1)
     flops_per_frame = flops / max(counted, 1)
