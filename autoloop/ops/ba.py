@@ -14,14 +14,13 @@ kernels are tested against.
 
 from __future__ import annotations
 
+import logging
 from typing import Sequence
 
 import torch
 
 from autoloop.geometry import SE3
 from autoloop.geometry.patch_transform import transform_patches
-import logging
-
 from autoloop.ops._backend import extension_for, log_fallback, needs_range_check, register_op
 
 __all__ = ["ba", "ba_reference", "DEPTH_UPDATES"]

@@ -179,7 +179,7 @@ class TrainingSet:
         counts = dict(sequences_found=len(kept) + len(excluded), sequences_excluded=len(excluded),
                       sequences_in_database=len(records), database_sequences_with_pairs=0,
                       sequences_with_pairs_excluded=0, sequences_missing=0, sequences_frame_count_differs=0,
-                      sequences_intrinsics_differ=0,
+                      sequences_image_size_differs=0, sequences_intrinsics_differ=0,
                       pairs_in_database=sum(len(v) for v in pairs_by_seq.values()), pairs_of_used_sequences=0,
                       pairs_without_gt_pose=0, pairs_without_gt_overlap=0, pairs_below_min_gt_overlap=0,
                       pairs_on_bad_frames=0, pairs_kept=0, sequences_used=0, sequences_without_kept_pairs=0,
@@ -220,7 +220,7 @@ class TrainingSet:
                 continue
             stored_size = getattr(record, "image_size", None)
             if stored_size and tuple(int(v) for v in stored_size) != tuple(seq.image_size):
-                counts["sequences_frame_count_differs"] += 1
+                counts["sequences_image_size_differs"] += 1
                 problems.append(f"{folder}: images are {seq.image_size[0]}x{seq.image_size[1]}, the database was "
                                 f"built from {stored_size[0]}x{stored_size[1]} images for {name!r}")
                 continue

@@ -11,12 +11,7 @@
 
 namespace {
 
-template <typename scalar_t, typename A = at::opmath_type<scalar_t>>
-inline A tap(const scalar_t* plane, int64_t row, int64_t col, int64_t H, int64_t W) {
-  return (row >= 0 && row < H && col >= 0 && col < W) ? static_cast<A>(plane[row * W + col]) : A(0);
-}
-
-// The same tap of a map with any strides (row stride sh, column stride sw).
+// One tap of a map with row stride sh and column stride sw, 0 outside the map.
 template <typename scalar_t, typename A = at::opmath_type<scalar_t>>
 inline A tap(const scalar_t* plane, int64_t row, int64_t col, int64_t H, int64_t W, int64_t sh, int64_t sw) {
   return (row >= 0 && row < H && col >= 0 && col < W) ? static_cast<A>(plane[row * sh + col * sw]) : A(0);

@@ -158,6 +158,18 @@ def test_frame_count_differs(scenes, tmp_path):
         TrainingSet.build([scenes], db, CFG)
 
 
+def test_image_size_differs(scenes, tmp_path):
+    db = write_db(tmp_path / "s.db", scenes, PAIRS)
+    with LoopDatabase.open(db) as handle:  # as if built from the same frames at half the size
+        rec = next(r for r in handle.sequences() if r.name == ROOM)
+        w, h = rec.image_size
+        handle.write_sequence(type(rec)(**{**rec.__dict__, "image_size": [w // 2, h // 2]}), handle.pairs_of(ROOM))
+    with pytest.raises(DataError, match=f"images are {w}x{h}, the database was built from {w // 2}x{h // 2}"):
+        TrainingSet.build([scenes], db, CFG)
+    ts = TrainingSet.build([scenes], db, SamplingConfig(num_frames=8, allow_missing_sequences=True))
+    assert ts.summary["sequences_image_size_differs"] == 1 and ts.summary["sequences_frame_count_differs"] == 0
+
+
 def test_sequence_without_depth(scenes, tmp_path):
     root, name = copy_scene(scenes, tmp_path)
     shutil.rmtree(root / name / "depth_left")
