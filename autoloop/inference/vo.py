@@ -22,7 +22,6 @@ and two iterations of the inference BA (``autoloop.ops.ba``: pose damping 1, dep
 
 from __future__ import annotations
 
-import contextlib
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -37,6 +36,7 @@ from autoloop.inference.projection import flow_magnitude, reproject
 from autoloop.inference.trajectory import Trajectory
 from autoloop.model.encoder import normalize_images
 from autoloop.model.patchifier import Patchifier
+from autoloop.model.precision import autocast_context
 from autoloop.ops.ba import ba
 
 __all__ = ["VisualOdometry", "UpdateInputs", "NetworkUpdate"]
@@ -148,11 +148,6 @@ class VisualOdometry:
             self.features = FeatureMemory(cfg.feature_memory, cfg.patches_per_frame, (H // 4, W // 4), self.dim,
                                           128, self.P, self.device, self.dtype, match_dtype=match)
 
-    def _autocast(self):
-        if self.dtype == torch.float32:
-            return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=self.dtype)
-
     # ------------------------------------------------------------------ per frame
     @torch.no_grad()
     def track(self, timestamp: float, image) -> None:
@@ -179,7 +174,7 @@ class VisualOdometry:
             images = normalize_images(images)
         fmap = imap = None
         if self.needs_features:
-            with self._autocast():
+            with autocast_context(self.cfg.precision, self.device):
                 fmap, imap = self.net.patchify.encode(images)
         # the network's centre draw (a plain function of the generator; no parameters used)
         centroids = Patchifier.select_centroids(self.net.patchify if self.net is not None else None, images,
@@ -270,7 +265,7 @@ class VisualOdometry:
     def _run_update(self, net, ii, jj, kk, coords):
         g = self.graph
         corr = ctx = None
-        with self._autocast():
+        with autocast_context(self.cfg.precision, self.device):
             if self.needs_features:
                 ctx = self.features.context(kk)
                 if self.needs_correlation:
