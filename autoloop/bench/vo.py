@@ -18,8 +18,10 @@ Reported, as one JSON object:
 * FLOPs per frame (``FlopCounterMode``: matrix products and convolutions, 2 per multiply-add;
   the correlation kernel by its formula), counted over the last ``--count-frames`` frames;
 * this machine's ``torch.mm`` rate on 2048² matrices in the precision the run uses (and
-  fp32), measured in the same run, and the whole per-frame work as a fraction of it:
-  ``FLOPs per frame / (CPU seconds per frame × mm FLOP per CPU second)``.
+  fp32), measured in the same run before and after the frames, and the whole per-frame work
+  as a fraction of the higher of the two: ``FLOPs per frame / (CPU seconds per frame × mm FLOP
+  per CPU second)``. (The first products of a process ran measurably slower, so the rate
+  before alone would flatter the fraction.)
 """
 
 from __future__ import annotations
@@ -122,7 +124,7 @@ def run(args: argparse.Namespace) -> dict:
     per = max(timed_frames, 1)
     flops_per_frame = flops / max(counted, 1)
     rates_after = [mm_rate(torch.float32)] + ([mm_rate(dtype)] if dtype != torch.float32 else [])
-    rate_used = rates_before[-1]["gflops_per_cpu_second"] * 1e9
+    rate_used = max(rates_before[-1]["gflops_per_cpu_second"], rates_after[-1]["gflops_per_cpu_second"]) * 1e9
     stages_cpu = {k: v / per for k, v in clock.cpu.items()}
     stages_cpu["bookkeeping"] = cpu / per - sum(stages_cpu.values())
     stages_wall = {k: v / per for k, v in clock.wall.items()}
@@ -146,7 +148,7 @@ def run(args: argparse.Namespace) -> dict:
         "mm_rate_after": rates_after,
         "fraction_of_mm_rate": (flops_per_frame / ((cpu / per) * rate_used)) if cpu and counted else None,
         "fraction_how": "FLOPs per frame / (CPU seconds per frame x torch.mm FLOP per CPU second in the "
-                        "precision used, measured before the run)",
+                        "precision used: the higher of the rates measured before and after the run)",
         "keyframes_at_end": int(vo.num_keyframes),
         "edges_at_end": int(vo.num_edges),
         "trajectory_poses": len(trajectory.timestamps),
