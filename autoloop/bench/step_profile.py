@@ -196,9 +196,21 @@ def matmul_share(net, clip: dict, options: dict, seed: int, loss_fn: Callable) -
     }
 
 
-def mm_rate(dtype=torch.float32, size: int = 2048, repeats: int = 5) -> dict:
-    """FLOP/s of ``torch.mm`` on size² matrices in ``dtype``: median over repeats, wall and CPU."""
+def mm_rate(dtype=torch.float32, size: int = 2048, repeats: int = 5, budget_s: float = 1.0) -> dict:
+    """FLOP/s of ``torch.mm`` on size² matrices in ``dtype``: median over repeats, wall and CPU.
+
+    A dtype the CPU only emulates (bf16 without AMX runs at ~1 GFLOP/s) would take minutes at
+    2048², so the size halves (to 256 at least) until one product is estimated under
+    ``budget_s``; the size used is reported.
+    """
     g = torch.Generator().manual_seed(0)
+    probe = torch.randn(256, 256, generator=g).to(dtype)
+    torch.mm(probe, probe)
+    start = time.perf_counter()
+    torch.mm(probe, probe)
+    probe_s = time.perf_counter() - start
+    while size > 256 and probe_s * (size / 256) ** 3 > budget_s:
+        size //= 2
     a = torch.randn(size, size, generator=g).to(dtype)
     b = torch.randn(size, size, generator=g).to(dtype)
     torch.mm(a, b)
@@ -210,5 +222,6 @@ def mm_rate(dtype=torch.float32, size: int = 2048, repeats: int = 5) -> dict:
         cpus.append(time.process_time() - c)
     walls.sort(), cpus.sort()
     flops = 2.0 * size**3
-    return {"dtype": str(dtype).replace("torch.", ""), "gflops_wall": flops / walls[len(walls) // 2] / 1e9,
+    return {"dtype": str(dtype).replace("torch.", ""), "size": size,
+            "gflops_wall": flops / walls[len(walls) // 2] / 1e9,
             "gflops_per_cpu_second": flops / cpus[len(cpus) // 2] / 1e9}

@@ -294,7 +294,9 @@ def run(args: argparse.Namespace) -> dict:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     net = AutoLoopNet(precision=args.precision).to(device).train()
-    rates_before = [mm_rate(torch.float32), mm_rate(torch.bfloat16)]
+    # the rates of the precisions the step runs in: float32, and the autocast dtype if any
+    rate_dtypes = [torch.float32] + [d for d in (autocast_dtype(args.precision, device),) if d not in (None, torch.float32)]
+    rates_before = [mm_rate(d) for d in rate_dtypes]
     fp32_rate = rates_before[0]["gflops_per_cpu_second"]
     result = {
         "benchmark": "train-step",
@@ -310,7 +312,7 @@ def run(args: argparse.Namespace) -> dict:
         result["mid"] = small_config(args, net, device, args.mid_frames, args.mid_height, args.mid_width,
                                      args.mid_patches, args.mid_iterations, fp32_rate=fp32_rate)
     result["mm_rate_before"] = rates_before
-    result["mm_rate_after"] = [mm_rate(torch.float32), mm_rate(torch.bfloat16)]
+    result["mm_rate_after"] = [mm_rate(d) for d in rate_dtypes]
     if not args.skip_full:
         result["full"] = full_config(args, AutoLoopNet().train())
     return result

@@ -121,6 +121,15 @@ def test_growth_schedule_is_dpvos():
     assert growth_schedule(10, 12) == [8] * 8 + [9, 10, 10, 10]
 
 
+def test_mm_rate_shrinks_its_size_to_the_time_budget():
+    from autoloop.bench.step_profile import mm_rate
+
+    assert mm_rate(torch.float32, size=512, repeats=1)["size"] == 512
+    # a budget no 512² product meets: the size halves down to the 256² floor
+    shrunk = mm_rate(torch.float32, size=512, repeats=1, budget_s=1e-9)
+    assert shrunk["size"] == 256 and shrunk["gflops_per_cpu_second"] > 0
+
+
 def test_bench_runs_at_a_tiny_configuration():
     from autoloop.bench import train_step
 
@@ -140,7 +149,9 @@ def test_bench_runs_at_a_tiny_configuration():
     share = small["products_vs_rest"]
     assert share["products_and_convolutions_cpu_s"] > 0 and share["rest_cpu_s"] > 0
     assert share["rest_over_products"] == share["rest_cpu_s"] / share["products_and_convolutions_cpu_s"]
-    assert result["mm_rate_before"][0]["dtype"] == "float32" and result["mm_rate_before"][0]["gflops_wall"] > 0
+    # fp32 run: only the fp32 rate is measured (an emulated bf16 product at 2048² takes minutes)
+    assert [r["dtype"] for r in result["mm_rate_before"]] == ["float32"]
+    assert result["mm_rate_before"][0]["gflops_wall"] > 0
     assert small["wall_time_s"] > 0 and small["peak_rss_mb"] >= small["peak_rss_before_first_step_mb"] > 0
     clip = small["flops_clip"]
     assert clip["encoder_forward"] == encoder_forward_flops(4, 32, 48)[0]
