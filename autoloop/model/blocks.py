@@ -139,9 +139,11 @@ class GatedResidual(nn.Module):
         gate_in, res_in = fused_linear(x, self.gate[0], self.res[0])
         if torch.is_grad_enabled():
             return x + torch.sigmoid(gate_in) * self.res[2](torch.relu(res_in))
-        # inference: the same operations in place in the fused product's output (x is the
-        # caller's, so the sum is not); the numbers are identical
-        res = self.res[2](res_in.relu_())
+        # inference: the gate's operations in place in the fused product's output (x is the
+        # caller's, so the sum is not); the numbers are identical. The ReLU stays out of
+        # place: its contiguous result is what res.2 reads in training, and a product over
+        # the strided split rounds differently on some CPUs (AVX2 without AVX-512)
+        res = self.res[2](torch.relu(res_in))
         return x + gate_in.sigmoid_().mul_(res)
 
 
