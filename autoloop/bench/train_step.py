@@ -169,8 +169,7 @@ def growth_schedule(frames: int, iterations: int, initial: int = 8) -> list[int]
 
 
 # ------------------------------------------------------------------ measurements
-def small_config(args, net, device, frames=None, height=None, width=None, patches=None, iterations=None,
-                 fp32_rate=None) -> dict:
+def small_config(args, net, device, frames=None, height=None, width=None, patches=None, iterations=None) -> dict:
     """Time, memory, FLOPs and the stage breakdown of one step (small configuration by default)."""
     from autoloop.bench.step_profile import matmul_share, step_breakdown
 
@@ -201,11 +200,6 @@ def small_config(args, net, device, frames=None, height=None, width=None, patche
     forward, backward = fwd.get_total_flops(), bwd.get_total_flops()
     encoder_forward, encoder_backward = encoder_flops(frames, height, width)
     share = matmul_share(net, clip, options, args.seed, flow_loss)
-    if fp32_rate:
-        floor = (forward + backward) / (fp32_rate * 1e9)
-        share["flop_floor_cpu_s"] = floor
-        share["flop_floor_how"] = "counted matmul/conv FLOPs of the step / fp32 torch.mm GFLOP per CPU second"
-        share["step_cpu_over_floor"] = breakdown["step_cpu_s"] / floor
     return {
         "config": {"frames": frames, "height": height, "width": width, "precision": net.precision,
                    "patches_per_frame": patches, "iterations": iterations, "device": str(device),
@@ -223,6 +217,16 @@ def small_config(args, net, device, frames=None, height=None, width=None, patche
                                 "total": (forward + backward) / iterations,
                                 "how": "whole clip counted, divided by the iteration count (encoders amortised)"},
     }
+
+
+def _add_flop_floor(measured: dict, fp32_rate: float) -> None:
+    clip = measured["flops_clip"]
+    floor = (clip["forward"] + clip["backward"]) / (fp32_rate * 1e9)
+    share = measured["products_vs_rest"]
+    share["flop_floor_cpu_s"] = floor
+    share["flop_floor_how"] = ("counted matmul/conv FLOPs of the step / fp32 torch.mm GFLOP per CPU second "
+                               "(the higher of the rates measured before and after)")
+    share["step_cpu_over_floor"] = measured["cpu_time_s"] / floor
 
 
 def full_config(args, net) -> dict:
@@ -297,7 +301,6 @@ def run(args: argparse.Namespace) -> dict:
     # the rates of the precisions the step runs in: float32, and the autocast dtype if any
     rate_dtypes = [torch.float32] + [d for d in (autocast_dtype(args.precision, device),) if d not in (None, torch.float32)]
     rates_before = [mm_rate(d) for d in rate_dtypes]
-    fp32_rate = rates_before[0]["gflops_per_cpu_second"]
     result = {
         "benchmark": "train-step",
         "backend": backend_info(),
@@ -306,13 +309,19 @@ def run(args: argparse.Namespace) -> dict:
         "paper_flops_per_iteration": {"forward": PAPER_FORWARD, "backward": PAPER_BACKWARD, "total": PAPER_TOTAL},
         "counting": "torch.utils.flop_counter.FlopCounterMode: matmul/conv FLOPs (2 per multiply-add), "
                     "element-wise ops not counted; extension correlation by its own formula",
-        "small": small_config(args, net, device, fp32_rate=fp32_rate),
+        "small": small_config(args, net, device),
     }
     if not args.skip_mid:
         result["mid"] = small_config(args, net, device, args.mid_frames, args.mid_height, args.mid_width,
-                                     args.mid_patches, args.mid_iterations, fp32_rate=fp32_rate)
+                                     args.mid_patches, args.mid_iterations)
     result["mm_rate_before"] = rates_before
     result["mm_rate_after"] = [mm_rate(d) for d in rate_dtypes]
+    # the first products of a process run slow: the floor takes the higher fp32 rate
+    fp32_rate = max(result["mm_rate_before"][0]["gflops_per_cpu_second"],
+                    result["mm_rate_after"][0]["gflops_per_cpu_second"])
+    for name in ("small", "mid"):
+        if name in result:
+            _add_flop_floor(result[name], fp32_rate)
     if not args.skip_full:
         result["full"] = full_config(args, AutoLoopNet().train())
     return result

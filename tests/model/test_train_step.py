@@ -152,6 +152,9 @@ def test_bench_runs_at_a_tiny_configuration():
     # fp32 run: only the fp32 rate is measured (an emulated bf16 product at 2048² takes minutes)
     assert [r["dtype"] for r in result["mm_rate_before"]] == ["float32"]
     assert result["mm_rate_before"][0]["gflops_wall"] > 0
+    best_rate = max(r[0]["gflops_per_cpu_second"] for r in (result["mm_rate_before"], result["mm_rate_after"]))
+    counted = small["flops_clip"]["forward"] + small["flops_clip"]["backward"]
+    assert share["flop_floor_cpu_s"] == pytest.approx(counted / (best_rate * 1e9))
     assert small["wall_time_s"] > 0 and small["peak_rss_mb"] >= small["peak_rss_before_first_step_mb"] > 0
     clip = small["flops_clip"]
     assert clip["encoder_forward"] == encoder_forward_flops(4, 32, 48)[0]
