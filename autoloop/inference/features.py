@@ -20,6 +20,19 @@ CORR_RADIUS = 3
 PYRAMID_LEVELS = (1, 4)
 
 
+def _full_batch_stride(x: torch.Tensor) -> torch.Tensor:
+    """A channels-last batch of one (1, C, h, w) with its batch stride set to C·h·w.
+
+    A batch of one may carry any batch stride (the encoder's output, sliced out of its
+    (B, N, ...) view, has C), but ``avg_pool2d`` only pools a map without first copying it
+    to NCHW (a transposing pass, 20 ms per 480×640 frame) when the stride is the dense one.
+    The same storage, the same numbers.
+    """
+    if x.shape[0] != 1 or not x.is_contiguous(memory_format=torch.channels_last):
+        return x
+    return x.as_strided(x.shape, (x.numel(), *x.stride()[1:]))
+
+
 class FeatureMemory:
     """Ring buffers of per-keyframe features.
 
@@ -63,13 +76,11 @@ class FeatureMemory:
         """Write keyframe ``slot``'s features: fmap (1, C, h, w), gmap (M, C, P, P), imap (M, D).
 
         fmap is best the encoder's channels-last output as it is: both copies then read it
-        in storage order, and the pooling keeps it channels-last (a (C, h, w) slice given a
-        batch axis by ``[None]`` has strides PyTorch no longer takes as channels-last, and
-        its pooling would transpose the whole map first).
+        in storage order, and the pooling keeps it channels-last.
         """
         r = slot % self.memory
         self.fmap1_[r] = fmap[0].permute(1, 2, 0)
-        self.fmap2_[r] = F.avg_pool2d(fmap.float(), 4, 4)[0].permute(1, 2, 0)
+        self.fmap2_[r] = F.avg_pool2d(_full_batch_stride(fmap.float()), 4, 4)[0].permute(1, 2, 0)
         self.gmap_[r] = gmap
         self.imap_[r] = imap
 
