@@ -27,7 +27,7 @@ from typing import Callable
 
 import torch
 
-__all__ = ["StageClock", "module_timers", "network_timers", "step_breakdown", "matmul_share", "PRODUCT_OPS", "mm_rate"]
+__all__ = ["StageClock", "module_timers", "network_timers", "step_breakdown", "matmul_share", "PRODUCT_OPS", "mm_rate", "mm_rates", "higher_rate"]
 
 #: Leaf ATen ops counted as matrix products / convolutions (self time, no double counting).
 PRODUCT_OPS = frozenset({
@@ -206,9 +206,11 @@ def mm_rate(dtype=torch.float32, size: int = 2048, repeats: int = 5, budget_s: f
     g = torch.Generator().manual_seed(0)
     probe = torch.randn(256, 256, generator=g).to(dtype)
     torch.mm(probe, probe)
-    start = time.perf_counter()
-    torch.mm(probe, probe)
-    probe_s = time.perf_counter() - start
+    probe_s = float("inf")
+    for _ in range(3):  # the best of three, so one hiccup of a busy machine does not shrink it
+        start = time.perf_counter()
+        torch.mm(probe, probe)
+        probe_s = min(probe_s, time.perf_counter() - start)
     while size > 256 and probe_s * (size / 256) ** 3 > budget_s:
         size //= 2
     a = torch.randn(size, size, generator=g).to(dtype)
@@ -225,3 +227,19 @@ def mm_rate(dtype=torch.float32, size: int = 2048, repeats: int = 5, budget_s: f
     return {"dtype": str(dtype).replace("torch.", ""), "size": size,
             "gflops_wall": flops / walls[len(walls) // 2] / 1e9,
             "gflops_per_cpu_second": flops / cpus[len(cpus) // 2] / 1e9}
+
+
+def mm_rates(compute_dtype: torch.dtype | None = None) -> list[dict]:
+    """:func:`mm_rate` in float32, then in ``compute_dtype`` when a run computes in another one."""
+    dtypes = [torch.float32] + ([compute_dtype] if compute_dtype not in (None, torch.float32) else [])
+    return [mm_rate(d) for d in dtypes]
+
+
+def higher_rate(before: list[dict], after: list[dict], dtype: torch.dtype = torch.float32) -> float:
+    """FLOP per CPU second of ``dtype``: the higher of two :func:`mm_rates` measurements.
+
+    The first products of a process run measurably slower, so the rate before a run alone
+    would flatter whatever is compared with it.
+    """
+    name = str(dtype).replace("torch.", "")
+    return 1e9 * max(r["gflops_per_cpu_second"] for r in before + after if r["dtype"] == name)

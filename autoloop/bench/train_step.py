@@ -220,8 +220,9 @@ def small_config(args, net, device, frames=None, height=None, width=None, patche
 
 
 def _add_flop_floor(measured: dict, fp32_rate: float) -> None:
+    """The step's FLOP floor at ``fp32_rate`` (FLOP per CPU second) into ``measured``."""
     clip = measured["flops_clip"]
-    floor = (clip["forward"] + clip["backward"]) / (fp32_rate * 1e9)
+    floor = (clip["forward"] + clip["backward"]) / fp32_rate
     share = measured["products_vs_rest"]
     share["flop_floor_cpu_s"] = floor
     share["flop_floor_how"] = ("counted matmul/conv FLOPs of the step / fp32 torch.mm GFLOP per CPU second "
@@ -288,7 +289,7 @@ def full_config(args, net) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark (see the module docstring); returns the JSON-ready result."""
-    from autoloop.bench.step_profile import mm_rate
+    from autoloop.bench.step_profile import higher_rate, mm_rates
     from autoloop.model.network import AutoLoopNet
     from autoloop.model.precision import autocast_dtype, cpu_has_native_bf16
     from autoloop.ops._backend import backend_info
@@ -299,8 +300,8 @@ def run(args: argparse.Namespace) -> dict:
     device = torch.device(args.device)
     net = AutoLoopNet(precision=args.precision).to(device).train()
     # the rates of the precisions the step runs in: float32, and the autocast dtype if any
-    rate_dtypes = [torch.float32] + [d for d in (autocast_dtype(args.precision, device),) if d not in (None, torch.float32)]
-    rates_before = [mm_rate(d) for d in rate_dtypes]
+    compute_dtype = autocast_dtype(args.precision, device)
+    rates_before = mm_rates(compute_dtype)
     result = {
         "benchmark": "train-step",
         "backend": backend_info(),
@@ -315,10 +316,8 @@ def run(args: argparse.Namespace) -> dict:
         result["mid"] = small_config(args, net, device, args.mid_frames, args.mid_height, args.mid_width,
                                      args.mid_patches, args.mid_iterations)
     result["mm_rate_before"] = rates_before
-    result["mm_rate_after"] = [mm_rate(d) for d in rate_dtypes]
-    # the first products of a process run slow: the floor takes the higher fp32 rate
-    fp32_rate = max(result["mm_rate_before"][0]["gflops_per_cpu_second"],
-                    result["mm_rate_after"][0]["gflops_per_cpu_second"])
+    result["mm_rate_after"] = mm_rates(compute_dtype)
+    fp32_rate = higher_rate(rates_before, result["mm_rate_after"])
     for name in ("small", "mid"):
         if name in result:
             _add_flop_floor(result[name], fp32_rate)

@@ -32,7 +32,7 @@ import time
 
 import torch
 
-from autoloop.bench.step_profile import StageClock, mm_rate, module_timers, network_timers
+from autoloop.bench.step_profile import StageClock, higher_rate, mm_rates, module_timers, network_timers
 
 __all__ = ["add_arguments", "run"]
 
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> dict:
     dtype = resolve_precision(cfg.precision, device)
     net = load_model(args.weights) if args.weights else DPVONet()
     images, stamps, intrinsics = _sequence(args.frames, args.height, args.width, args.seed)
-    rates_before = [mm_rate(torch.float32)] + ([mm_rate(dtype)] if dtype != torch.float32 else [])
+    rates_before = mm_rates(dtype)
 
     vo = VisualOdometry(net, cfg, intrinsics, device=device, seed=args.seed)
     clock = StageClock(STAGES)
@@ -123,8 +123,8 @@ def run(args: argparse.Namespace) -> dict:
 
     per = max(timed_frames, 1)
     flops_per_frame = flops / max(counted, 1)
-    rates_after = [mm_rate(torch.float32)] + ([mm_rate(dtype)] if dtype != torch.float32 else [])
-    rate_used = max(rates_before[-1]["gflops_per_cpu_second"], rates_after[-1]["gflops_per_cpu_second"]) * 1e9
+    rates_after = mm_rates(dtype)
+    rate_used = higher_rate(rates_before, rates_after, dtype)
     stages_cpu = {k: v / per for k, v in clock.cpu.items()}
     stages_cpu["bookkeeping"] = cpu / per - sum(stages_cpu.values())
     stages_wall = {k: v / per for k, v in clock.wall.items()}

@@ -130,6 +130,15 @@ def test_mm_rate_shrinks_its_size_to_the_time_budget():
     assert shrunk["size"] == 256 and shrunk["gflops_per_cpu_second"] > 0
 
 
+def test_higher_rate_takes_the_better_measurement_of_the_asked_dtype():
+    from autoloop.bench.step_profile import higher_rate
+
+    before = [{"dtype": "float32", "gflops_per_cpu_second": 30.0}, {"dtype": "bfloat16", "gflops_per_cpu_second": 90.0}]
+    after = [{"dtype": "float32", "gflops_per_cpu_second": 34.0}, {"dtype": "bfloat16", "gflops_per_cpu_second": 80.0}]
+    assert higher_rate(before, after) == 34e9
+    assert higher_rate(before, after, torch.bfloat16) == 90e9
+
+
 def test_bench_runs_at_a_tiny_configuration():
     from autoloop.bench import train_step
 
