@@ -14,12 +14,12 @@ critic_lr: 0.01
 width: 64
 buffer_size: 5000
 batch_size: 64
-train_every: 30
+train_every: 30    # agent training rounds every 30 optimisation steps (paper), counted in the run's steps
 gradient_steps: 10
 learning_starts: 64
 noise: gaussian    # gaussian | ou
-noise_std_start: 0.3
+noise_std_start: 0.2  # exploration std at step 0 (action units); the untrained policy gives w0
 noise_std_end: 0.1
-exploration_steps: 200
+exploration_steps: 200  # noise decays linearly over the first 200 optimisation steps (paper: ~200)
 ou_theta: 0.15
 num_threads: 1

@@ -7,7 +7,7 @@ max_image_width: 128   # shrink clips to at most 128 px wide (640x480 -> 128x96)
 accumulation: 1      # clips per step per process
 data_roots: []       # --data-root DIR
 loops_db: null       # --loops FILE
-weights: null        # null: random weights
+weights: scratch     # random weights with the structure-only warm-up (--from-scratch); or --weights FILE
 out: runs/finetune_tiny   # --out RUN_DIR
 force_resume: false  # --force
 

@@ -11,6 +11,12 @@ The trainer calls a controller once per training step::
 ``(step + 1) / total_steps``: that is also the progress at the start of the next step, so a
 schedule's next weight is its closed form at exactly that point.
 
+The trainer also passes ``steps_done=step + 1``, the optimisation steps done so far. Steps
+without a loop clip never reach a controller, so its own count of calls (``steps``) can fall
+behind the run; clocks that the paper states in training steps (the agent's training every
+30 steps, its ~200 steps of exploration) read ``clock``, which is ``steps_done`` when given
+and the count of finite calls otherwise (a caller that feeds every step, as the toys do).
+
 A loss that is NaN or infinite never reaches a controller's state: the step is counted as
 skipped, ``diagnostics["skipped"]`` is 1 and the weight stays as it was.
 """
@@ -82,6 +88,7 @@ class WeightController(abc.ABC):
         self.w0, self.wF = check_weight_range(w0, wF)
         self.steps = 0
         self.skipped = 0
+        self.clock = 0
         self._weight = self.w0
         self._diagnostics: dict[str, float] = {"weight": self.w0, "skipped": 0.0}
 
@@ -105,13 +112,15 @@ class WeightController(abc.ABC):
         """``w0 + (wF - w0) * action`` for an action in [0, 1]."""
         return self.w0 + (self.wF - self.w0) * action
 
-    def step(self, loop_loss: Any, progress: Any, total_loss: Any = None) -> float:
+    def step(self, loop_loss: Any, progress: Any, total_loss: Any = None, *, steps_done: int | None = None) -> float:
         """Record the step just finished and return the weight for the next one.
 
         Args:
             loop_loss: this step's loop-closure loss L_loop (float or one-element tensor).
             progress: fraction of training done after this step, in [0, 1].
             total_loss: this step's total loss; required only when ``needs_total_loss``.
+            steps_done: optimisation steps of the run done so far, this one included (the
+                trainer's ``step + 1``); None: count the finite calls of ``step`` instead.
 
         Returns:
             The next ``w_loop`` (also available as ``self.weight``).
@@ -123,12 +132,15 @@ class WeightController(abc.ABC):
             total = as_float(total_loss, "total_loss")
         elif self.needs_total_loss:
             raise ValueError(f"{type(self).__name__}: this reward needs total_loss passed to step()")
+        if steps_done is not None and int(steps_done) < self.clock:
+            raise ValueError(f"steps_done: {steps_done} is behind the previous call's {self.clock}")
         self.steps += 1
         if not math.isfinite(loss) or (total is not None and not math.isfinite(total)):
             # keep the bad value out of every piece of state: EMA, buffer, networks
             self.skipped += 1
             self._diagnostics = {"weight": self._weight, "skipped": 1.0, "progress": p}
             return self._weight
+        self.clock = int(steps_done) if steps_done is not None else self.steps - self.skipped
         self._weight = float(self._update(loss, p, total))
         return self._weight
 
@@ -144,6 +156,7 @@ class WeightController(abc.ABC):
             "wF": self.wF,
             "steps": self.steps,
             "skipped": self.skipped,
+            "clock": self.clock,
             "weight": self._weight,
             "diagnostics": dict(self._diagnostics),
         }
@@ -160,5 +173,6 @@ class WeightController(abc.ABC):
             )
         self.steps = int(state["steps"])
         self.skipped = int(state["skipped"])
+        self.clock = int(state.get("clock", self.steps))
         self._weight = float(state["weight"])
         self._diagnostics = dict(state["diagnostics"])

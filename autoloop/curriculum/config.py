@@ -56,7 +56,7 @@ class CurriculumConfig:
     buffer_size: int = 5000
     #: transitions per gradient step (paper: 64)
     batch_size: int = 64
-    #: agent steps between training rounds (paper: 30)
+    #: optimisation steps of the run between training rounds (paper: 30)
     train_every: int = 30
     #: gradient steps per training round (not given by the paper)
     gradient_steps: int = 10
@@ -64,11 +64,13 @@ class CurriculumConfig:
     learning_starts: int = 64
     #: exploration noise process: "gaussian" (independent draws) or "ou" (Ornstein-Uhlenbeck)
     noise: Literal["gaussian", "ou"] = "gaussian"
-    #: noise standard deviation at the first step (action units, actions in [0, 1])
-    noise_std_start: float = 0.3
+    #: noise standard deviation at the first step (action units, actions in [0, 1]); 0.2 keeps
+    #: the start near w0 (the untrained policy gives action 0), see autoloop.curriculum.controller
+    noise_std_start: float = 0.2
     #: noise standard deviation after the exploration stage
     noise_std_end: float = 0.1
-    #: length of the exploration stage (linear decay of the noise), in steps (paper: ~200)
+    #: length of the exploration stage (linear decay of the noise), in optimisation steps of
+    #: the run (paper: ~200)
     exploration_steps: int = 200
     #: mean reversion per step of the OU noise
     ou_theta: float = 0.15

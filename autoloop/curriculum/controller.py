@@ -8,6 +8,18 @@ Paper formulation (AutoLoop):
 * transitions go to a replay buffer of 5000; every 30 steps the agent trains on batches
   of 64; the exploration noise decays over the first ~200 steps.
 
+Both clocks count optimisation steps of the run (``steps_done`` from the trainer, see
+``autoloop.curriculum.base``), not calls: a step without a loop clip does not reach the
+agent (no measurement, no transition, the weight unchanged), and a training round whose
+step fell on such a step is taken at the next call.
+
+The start is conservative, as the paper has it ("w_loop starts low, 0.1-0.2, and rises as
+training stabilises"): the untrained actor gives action 0, ``w_loop = w0``, for every state,
+and the exploration noise starts at std 0.2 (action units). Clipped at the bound, it lifts
+the mean action to ~0.2 * 0.4, so the first 30 steps average about w0 + 0.07 (w0 = 0.1,
+wF = 1). An untrained actor at a = 0.5 had started the agent at w ~ 0.55, spread over
+0.27-0.91 by the earlier std 0.3.
+
 Timing, as seen by the trainer (see ``autoloop.curriculum.base``): step ``i`` trains the
 network with the weight from ``a_(i-1)``; ``step(L_i, p)`` then forms ``s_i`` from ``L_i``,
 stores ``(s_(i-1), a_(i-1), r, s_i)`` with the reward read from ``s_i`` -- the first
@@ -21,6 +33,9 @@ whose loss is a known function of the weight, see ``tests/curriculum/test_toy_co
 * ``gradient_steps=10``: the paper says "trains every 30 steps on batches of 64" but not
   how many gradient steps a round takes; one step per round (112 in a 3360-step run) is
   far too few for the critic to learn anything.
+* ``noise_std_start=0.2``: with the policy starting at a = 0, std 0.3 put the first steps'
+  mean weight at w0 + 0.1; 0.2 keeps the start conservative, and the agent still settled
+  at the optimum of every toy.
 * ``noise_std_end``: after the ~200-step exploration stage the noise keeps a floor. DDPG
   learns dQ/da only from the spread of actions around its current one; with a floor much
   below 0.1 (action units) the critic's local slope became too noisy on the toys and the
@@ -51,7 +66,7 @@ from typing import Any, Iterator, Mapping
 import torch
 
 from autoloop.curriculum.base import WeightController
-from autoloop.curriculum.ddpg import DDPG
+from autoloop.curriculum.ddpg import DDPG, squash
 from autoloop.curriculum.noise import build_noise
 from autoloop.curriculum.replay import ReplayBuffer
 from autoloop.curriculum.rewards import REWARDS, LossTracker
@@ -93,12 +108,12 @@ class LoopWeightController(WeightController):
         width: hidden width of actor and critic (<= 64).
         buffer_size: replay capacity.
         batch_size: transitions per gradient step.
-        train_every: agent steps between training rounds.
+        train_every: optimisation steps (``clock``) between training rounds.
         gradient_steps: gradient steps per training round.
         learning_starts: no training before the buffer holds this many transitions.
         noise: ``"gaussian"`` or ``"ou"``.
         noise_std_start, noise_std_end: noise scale at the start and after the exploration stage.
-        exploration_steps: length of the linear noise decay, in agent steps.
+        exploration_steps: length of the linear noise decay, in optimisation steps (``clock``).
         ou_theta: mean reversion of the OU noise.
         num_threads: intra-op threads used by the agent's networks (None: leave as is).
     """
@@ -123,7 +138,7 @@ class LoopWeightController(WeightController):
         gradient_steps: int = 10,
         learning_starts: int = 64,
         noise: str = "gaussian",
-        noise_std_start: float = 0.3,
+        noise_std_start: float = 0.2,
         noise_std_end: float = 0.1,
         exploration_steps: int = 200,
         ou_theta: float = 0.15,
@@ -149,12 +164,14 @@ class LoopWeightController(WeightController):
 
         self.generator = torch.Generator(device="cpu").manual_seed(self.seed)
         with _torch_threads(num_threads):
-            self.agent = DDPG(_STATE_DIM, _ACTION_DIM, width, actor_lr, critic_lr, gamma, tau, self.generator)
+            self.agent = DDPG(_STATE_DIM, _ACTION_DIM, width, actor_lr, critic_lr, gamma, tau, self.generator,
+                              initial_action=0.0)
         self.buffer = ReplayBuffer(buffer_size, _STATE_DIM, _ACTION_DIM)
         self.noise = build_noise(noise, noise_std_start, noise_std_end, exploration_steps, ou_theta)
         self.loop_tracker = LossTracker(ema_alpha, reference_steps=learning_starts)
         self.total_tracker = LossTracker(ema_alpha, reference_steps=learning_starts)
         self.agent_steps = 0  # finite steps consumed
+        self.rounds_done = 0  # training rounds due so far (clock // train_every), taken or not
         self.updates = 0  # gradient steps taken
         self._pending: tuple[list[float], float] | None = None  # (s_i, a_i) awaiting its reward
         self._last_train: dict[str, float] = {"critic_loss": float("nan"), "actor_loss": float("nan"), "q_value": float("nan")}
@@ -207,7 +224,8 @@ class LoopWeightController(WeightController):
 
         trained = 0.0
         with _torch_threads(self.num_threads):
-            due = self.agent_steps % self.train_every == 0
+            rounds = self.clock // self.train_every  # in optimisation steps (see the module doc)
+            due, self.rounds_done = rounds > self.rounds_done, max(rounds, self.rounds_done)
             if due and len(self.buffer) >= max(self.learning_starts, 1):
                 for _ in range(self.gradient_steps):
                     batch = self._normalized_batch(self.buffer.sample(self.batch_size, self.generator))
@@ -215,10 +233,10 @@ class LoopWeightController(WeightController):
                     self.updates += 1
                 trained = 1.0
             features = self._feature_pair(*state)
-            t = self.agent_steps - 1  # index of the action being chosen
+            t = self.clock - 1  # index of the step whose action is being chosen
             noise = self.noise.sample(t, self.generator)
-            mu, q_value = self.agent.act_and_value(torch.tensor(features, dtype=torch.float32), noise)
-            action = min(1.0, max(0.0, mu + noise))
+            logit, action, q_value = self.agent.act_and_value(torch.tensor(features, dtype=torch.float32), noise)
+            mu = float(squash(torch.tensor(logit, dtype=torch.float32)))
         self._pending = (state, action)
         weight = self.weight_of_action(action)
         self._diagnostics = {
@@ -230,6 +248,7 @@ class LoopWeightController(WeightController):
             "reward": reward,
             "action": action,
             "policy_action": mu,
+            "policy_logit": logit,
             "policy_weight": self.weight_of_action(mu),
             "noise": noise,
             "noise_std": self.noise.std(t),
@@ -256,6 +275,7 @@ class LoopWeightController(WeightController):
                 "total_tracker": self.total_tracker.state_dict(),
                 "generator": self.generator.get_state(),
                 "agent_steps": self.agent_steps,
+                "rounds_done": self.rounds_done,
                 "updates": self.updates,
                 "pending": None if self._pending is None else {"state": list(self._pending[0]), "action": self._pending[1]},
                 "last_train": dict(self._last_train),
@@ -277,6 +297,7 @@ class LoopWeightController(WeightController):
         self.total_tracker.load_state_dict(state["total_tracker"])
         self.generator.set_state(state["generator"])
         self.agent_steps = int(state["agent_steps"])
+        self.rounds_done = int(state["rounds_done"])
         self.updates = int(state["updates"])
         pending = state["pending"]
         self._pending = None if pending is None else ([float(v) for v in pending["state"]], float(pending["action"]))

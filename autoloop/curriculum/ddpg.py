@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import torch
 from torch import nn
 
-__all__ = ["Actor", "Critic", "DDPG"]
+__all__ = ["Actor", "Critic", "DDPG", "explore", "squash", "unsquash"]
 
 #: bound of the uniform init of the last layer (DDPG paper): outputs start near zero
 _FINAL_INIT = 3e-3
@@ -47,6 +47,24 @@ ACTION_MARGIN = 0.05
 LOGIT_BOUND = math.log((1.0 + ACTION_MARGIN) / ACTION_MARGIN)
 
 
+def unsquash(action: float) -> float:
+    """The logit at which ``squash`` gives ``action`` in [0, 1] (the ends: +-LOGIT_BOUND)."""
+    if not 0.0 <= action <= 1.0:
+        raise ValueError(f"action must be in [0, 1], got {action!r}")
+    p = (action + ACTION_MARGIN) / (1.0 + 2.0 * ACTION_MARGIN)
+    return math.log(p / (1.0 - p))
+
+
+def explore(logits: torch.Tensor, noise: float) -> torch.Tensor:
+    """The exploring action ``clip(squash(z) + noise, 0, 1)``: Gaussian noise in action units.
+
+    (Noise on the logit instead keeps the mean at a policy on a bound, but it shrinks the
+    spread there to almost nothing, and the agent then never learned to leave w0 on a toy
+    whose optimum lay just above it.)
+    """
+    return (squash(logits) + noise).clamp(0.0, 1.0)
+
+
 def squash(logits: torch.Tensor) -> torch.Tensor:
     """Scaled sigmoid ``clamp((1 + 2m) sigmoid(z) - m, 0, 1)`` with ``m = ACTION_MARGIN``.
 
@@ -60,11 +78,18 @@ def squash(logits: torch.Tensor) -> torch.Tensor:
 
 
 class Actor(nn.Module):
-    """Deterministic policy mu(s): (B, state_dim) -> (B, action_dim) in [0, 1] (scaled sigmoid)."""
+    """Deterministic policy mu(s): (B, state_dim) -> (B, action_dim) in [0, 1] (scaled sigmoid).
 
-    def __init__(self, state_dim: int, action_dim: int, width: int, generator: torch.Generator) -> None:
+    The last layer's bias starts at ``unsquash(initial_action)`` and its weights near zero
+    (``_FINAL_INIT``), so the untrained policy gives about ``initial_action`` for every state.
+    """
+
+    def __init__(self, state_dim: int, action_dim: int, width: int, generator: torch.Generator,
+                 initial_action: float = 0.5) -> None:
         super().__init__()
         self.body = _mlp(state_dim, width, action_dim, generator)
+        with torch.no_grad():
+            self.body[-1].bias.add_(unsquash(initial_action))
 
     def logits(self, state: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid output (B, action_dim)."""
@@ -96,6 +121,7 @@ class DDPG:
         gamma: discount factor of the critic's TD target.
         tau: soft-update rate of the target networks (theta' <- tau theta + (1 - tau) theta').
         generator: source of the initial weights.
+        initial_action: the untrained actor's action for every state (``Actor``).
 
     The actor's loss is ``-mean Q(s, mu(s))`` plus ``mean(relu(|z| - LOGIT_BOUND)^2)`` on its
     logits z: beyond the bound the action is clamped and Q gives no gradient, so this pulls
@@ -112,6 +138,7 @@ class DDPG:
         gamma: float,
         tau: float,
         generator: torch.Generator,
+        initial_action: float = 0.5,
     ) -> None:
         if not 1 <= width <= 64:
             raise ValueError(f"DDPG width must be in [1, 64], got {width}")
@@ -121,7 +148,7 @@ class DDPG:
             raise ValueError(f"DDPG tau must be in (0, 1], got {tau}")
         self.gamma = float(gamma)
         self.tau = float(tau)
-        self.actor = Actor(state_dim, action_dim, width, generator)
+        self.actor = Actor(state_dim, action_dim, width, generator, initial_action)
         self.critic = Critic(state_dim, action_dim, width, generator)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -134,12 +161,13 @@ class DDPG:
         ]
 
     @torch.no_grad()
-    def act_and_value(self, state: torch.Tensor, noise: float) -> tuple[float, float]:
-        """For one state (state_dim,): ``mu(s)`` and ``Q(s, clip(mu(s) + noise, 0, 1))``."""
+    def act_and_value(self, state: torch.Tensor, noise: float) -> tuple[float, float, float]:
+        """For one state (state_dim,): the actor's logit z (``mu(s) = squash(z)``), the
+        exploring action ``explore(z, noise)`` and its value ``Q(s, action)``."""
         s = state.unsqueeze(0)
-        mu = self.actor(s)
-        action = (mu + noise).clamp_(0.0, 1.0)
-        return float(mu.item()), float(self.critic(s, action).item())
+        z = self.actor.logits(s)
+        action = explore(z, noise)
+        return float(z.item()), float(action.item()), float(self.critic(s, action).item())
 
     def update(self, batch: Mapping[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of critic then actor on a replay batch, then soft target updates.

@@ -20,7 +20,8 @@ USAGE = """examples:
   python scripts/finetune.py --config configs/finetune.yaml ... --out runs/autoloop --resume
   torchrun --nproc_per_node 2 scripts/finetune.py --config configs/finetune.yaml ...
   python scripts/finetune.py --config configs/finetune_tiny.yaml --data-root demo_out/data \\
-      --loops demo_out/loops.db --out runs/tiny --set curriculum.kind=cosine
+      --loops demo_out/loops.db --weights demo_out/start_model.pth --out runs/tiny --set curriculum.kind=cosine
+  python scripts/finetune.py --config configs/pretrain_synthetic.yaml --from-scratch --time-limit 120 ...
 """
 
 
@@ -31,11 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data-root", dest="data_roots", type=Path, action="append", default=None, metavar="DIR",
                    help="dataset root with TartanAir-layout sequences (repeatable; overrides data_roots)")
     p.add_argument("--loops", type=Path, default=None, metavar="FILE", help="loop database (overrides loops_db)")
-    p.add_argument("--weights", type=Path, default=None,
-                   help="starting weights: upstream dpvo.pth or an AutoLoop checkpoint (default: random)")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--weights", type=Path, default=None,
+                       help="starting weights: upstream dpvo.pth or an AutoLoop checkpoint (this or --from-scratch "
+                            "is required, unless the config sets weights)")
+    start.add_argument("--from-scratch", action="store_true",
+                       help="start from seeded random weights with the structure-only warm-up (config: weights: scratch)")
     p.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help="run folder (overrides out)")
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (overrides steps)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its newest checkpoint")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
+                   help="stop cleanly after this many minutes of training, with a checkpoint (continue with --resume)")
     p.add_argument("--force", action="store_true",
                    help="with --resume: continue although the config or the data differ from the checkpoint's")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -45,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_from_args(args):
-    from autoloop.train.config import load_train_config
+    from autoloop.train.config import SCRATCH, load_train_config
 
     cfg = load_train_config(args.config, args.overrides)
     changes = {}
@@ -55,6 +62,8 @@ def _config_from_args(args):
         value = getattr(args, name)
         if value is not None:
             changes["loops_db" if name == "loops" else name] = value
+    if args.from_scratch:
+        changes["weights"] = Path(SCRATCH)
     if args.force:
         changes["force_resume"] = True
     if args.no_progress:
@@ -81,7 +90,7 @@ def cli(argv=None) -> int:
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
     try:
         cfg = _config_from_args(args)
-        main(cfg, resume=args.resume)
+        main(cfg, resume=args.resume, time_limit_minutes=args.time_limit)
     except (ConfigError, DataError, ResumeError, CheckpointError, FileNotFoundError) as err:
         print(f"finetune: error: {err}", file=sys.stderr)
         return 2

@@ -34,6 +34,7 @@ __all__ = [
     "LossConfig",
     "ModelConfig",
     "OptimizerConfig",
+    "SCRATCH",
     "SamplingConfig",
     "TrainConfig",
     "load_train_config",
@@ -156,8 +157,9 @@ class TrainConfig:
     data_roots: list[Path] = field(default_factory=list)
     #: loop database (scripts/precompute_loops.py); --loops on the command line
     loops_db: Optional[Path] = None
-    #: starting weights: upstream dpvo.pth or an AutoLoop checkpoint (strict keys); null:
-    #: random weights and the structure-only warm-up
+    #: starting weights, required: upstream dpvo.pth or an AutoLoop checkpoint (strict keys),
+    #: or ``scratch`` for seeded random weights with the structure-only warm-up (pretraining;
+    #: --from-scratch); null is refused, so no run trains from random weights by accident
     weights: Optional[Path] = None
     #: run folder (config.yaml, metrics.jsonl, checkpoints/, model.pth, tensorboard/)
     out: Path = Path("runs/finetune")
@@ -175,6 +177,11 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     logging: LogConfig = field(default_factory=LogConfig)
 
+    @property
+    def from_scratch(self) -> bool:
+        """``weights: scratch``: random initial weights and the structure-only warm-up."""
+        return self.weights is not None and str(self.weights) == SCRATCH
+
     def __post_init__(self) -> None:
         if self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
@@ -183,6 +190,9 @@ class TrainConfig:
         if self.accumulation < 1:
             raise ValueError(f"accumulation must be >= 1, got {self.accumulation}")
 
+
+#: the ``weights`` value that asks for random initial weights
+SCRATCH = "scratch"
 
 #: keys whose change does not change the numbers of a run (allowed when resuming)
 RESUME_FREE_KEYS = ("out", "force_resume", "logging", "checkpoint", "curriculum_file", "data_roots", "loops_db")

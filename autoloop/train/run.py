@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 from typing import Any, Optional
 
 from autoloop.config import save_config, to_dict
 from autoloop.train.checkpoints import ResumeError, config_differences, list_checkpoints, load_latest, save_checkpoint
 from autoloop.train.config import RESUME_FREE_KEYS, TrainConfig
-from autoloop.train.distributed import World, setup, teardown
+from autoloop.train.distributed import World, broadcast_floats, setup, teardown
 from autoloop.train.metrics import MetricsLog
-from autoloop.train.trainer import Trainer
+from autoloop.train.trainer import Trainer, check_starting_weights
 from autoloop.utils.io import atomic_write_text
 
 __all__ = ["main", "build_training_set", "ResumeError"]
@@ -65,22 +66,27 @@ def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str,
     return path
 
 
-def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None) -> dict:
+def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None,
+         time_limit_minutes: Optional[float] = None) -> dict:
     """Run (or resume) the fine-tuning ``cfg`` describes; returns a summary dict.
 
     Args:
         cfg: the config (``load_train_config``).
         resume: continue from the newest checkpoint in ``cfg.out``.
         training_set: a ready clip source (default: built from ``cfg``'s data and database).
+        time_limit_minutes: stop after the first step that ends past this much wall time
+            (counted from the first step), with a checkpoint; ``summary["finished"]`` is then
+            False and ``resume=True`` continues exactly where it stopped.
 
     Raises:
         autoloop.sampling.DataError: unusable data (before any step).
         ResumeError: ``cfg.out`` holds a run and ``resume`` is False, or the checkpoint's
             config/data differ (without ``force_resume``).
     """
+    check_starting_weights(cfg)  # before the (slow) data checks
     world = setup(cfg.model.device)
     try:
-        summary = _run(cfg, world, resume, training_set)
+        summary = _run(cfg, world, resume, training_set, time_limit_minutes)
     except BaseException:
         teardown(world, barrier=False)  # other ranks may be gone: no final barrier
         raise
@@ -88,7 +94,16 @@ def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None) -> di
     return summary
 
 
-def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dict:
+def _out_of_time(world: World, started: float, limit_minutes: Optional[float]) -> bool:
+    """Rank 0's clock decides for every rank, so that all stop after the same step."""
+    if limit_minutes is None:
+        return False
+    over = float(time.monotonic() - started > 60.0 * limit_minutes)
+    return bool(broadcast_floats(world, [over])[0])
+
+
+def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
+         time_limit_minutes: Optional[float] = None) -> dict:
     run_dir = Path(cfg.out)
     say = (lambda text: print(text, flush=True)) if world.is_main else (lambda text: None)
     if not resume and list_checkpoints(run_dir):  # before the (slow) data checks
@@ -110,11 +125,13 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dic
         say(f"data: {json.dumps(dict(training_set.summary), default=str)}")
         say(f"run: {run_dir} | {cfg.steps} steps x {trainer.clips_per_step} clips "
             f"({world.world_size} process(es) on {world.device}) | start "
-            + (f"{cfg.weights}" if cfg.weights else f"random weights, {trainer.structure_only_steps} structure-only steps"))
+            + (f"random weights (--from-scratch), {trainer.structure_only_steps} structure-only steps"
+               if cfg.from_scratch else f"{cfg.weights}"))
     log = MetricsLog(run_dir, trainer.step, cfg.steps, enabled=world.is_main,
                      tensorboard=cfg.logging.tensorboard, progress=cfg.logging.progress)
     config_dict = to_dict(resolved)
     last_record: dict = {}
+    started, stopped_early = time.monotonic(), False
     try:
         while trainer.step < cfg.steps:
             record = trainer.train_step(trainer.draw_clips())
@@ -123,12 +140,19 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any) -> dic
             if record["skipped"]:
                 log.message(f"step {record['step']}: non-finite loss or gradient, step skipped "
                             f"({trainer.skipped_total} so far)")
-            if world.is_main and (trainer.step % cfg.checkpoint.every == 0 or trainer.step == cfg.steps):
+            stopped_early = trainer.step < cfg.steps and _out_of_time(world, started, time_limit_minutes)
+            if world.is_main and (trainer.step % cfg.checkpoint.every == 0 or trainer.step == cfg.steps
+                                  or stopped_early):
                 save_checkpoint(run_dir, trainer.step, trainer.module, config_dict,
                                 trainer.training_state(fingerprint), cfg.checkpoint.keep)
+            if stopped_early:
+                say(f"time limit of {time_limit_minutes:g} min reached after step {trainer.step} of {cfg.steps}: "
+                    f"checkpoint written; rerun with --resume to continue")
+                break
     finally:
         log.close()
-    summary = {"run_dir": str(run_dir), "steps": trainer.step, "skipped_steps": trainer.skipped_total,
+    summary = {"run_dir": str(run_dir), "steps": trainer.step, "finished": trainer.step >= cfg.steps,
+               "skipped_steps": trainer.skipped_total,
                "model": str(run_dir / "model.pth"), "w_loop": trainer.w_loop,
                "parameters_sha256": parameters_digest(trainer.weights()), "last": last_record}
     say(f"done: {json.dumps({k: v for k, v in summary.items() if k not in ('last', 'parameters_sha256')})}")

@@ -18,9 +18,11 @@ the uninterrupted one would, and one process with ``accumulation = 2`` sees the 
 in a step as two processes with ``accumulation = 1``.
 
 What the agent sees: after a step whose clips held loop pairs, the mean loop loss over
-those clips (summed and counted over all ranks), and progress ``(step + 1) / steps``. Plain
-clips (no loop pair) add nothing to it; a step without any loop clip, a skipped step and the
-structure-only warm-up do not call the agent at all, so ``w_loop`` stays as it was. Every rank
+those clips (summed and counted over all ranks), progress ``(step + 1) / steps`` and the
+optimisation steps done (``step + 1``: its clocks, training every 30 steps and ~200 steps of
+exploration, count those). Plain clips (no loop pair) add nothing to it; a step without any
+loop clip, a skipped step and the structure-only warm-up do not call the agent at all, so
+``w_loop`` stays as it was and a training round due on such a step is taken at the next call. Every rank
 holds an identical agent fed identical numbers; rank 0's next weight is broadcast and used
 everywhere, so the applied ``w_loop`` is the same on every rank even if floating-point
 agreed to differ, and rank 0's agent is the one checkpointed (all ranks load it on resume).
@@ -49,7 +51,7 @@ from autoloop.train.config import TrainConfig
 from autoloop.train.distributed import World, all_reduce_sum, broadcast_floats
 from autoloop.train.resize import shrink_clip
 
-__all__ = ["Trainer", "derived_seed", "build_model"]
+__all__ = ["Trainer", "build_model", "check_starting_weights", "derived_seed"]
 
 
 def derived_seed(seed: int, purpose: str, index: int) -> int:
@@ -58,13 +60,28 @@ def derived_seed(seed: int, purpose: str, index: int) -> int:
     return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
 
 
+def check_starting_weights(cfg: TrainConfig) -> None:
+    """Raise ``ConfigError`` unless ``cfg.weights`` names a file or ``scratch``."""
+    from autoloop.config import ConfigError
+
+    if cfg.weights is None:
+        raise ConfigError("no starting weights: pass --weights FILE (dpvo.pth or an AutoLoop checkpoint) "
+                          "or --from-scratch (config: weights: scratch)")
+
+
 def build_model(cfg: TrainConfig, device: torch.device) -> AutoLoopNet:
-    """``AutoLoopNet`` from ``cfg.weights`` (strict) or seeded random weights, on ``device``, in train mode."""
+    """``AutoLoopNet`` from ``cfg.weights`` (strict) or, for ``weights: scratch``, seeded random
+    weights; on ``device``, in train mode.
+
+    Raises:
+        ConfigError: ``cfg.weights`` is not set (a run must say where it starts).
+    """
     from autoloop.model.checkpoint import load_model
 
+    check_starting_weights(cfg)
     torch.manual_seed(cfg.seed)  # same random initialisation on every rank
     model = AutoLoopNet()
-    if cfg.weights is not None:
+    if not cfg.from_scratch:
         model = load_model(cfg.weights, model=model)
     return model.to(device).train()
 
@@ -105,7 +122,7 @@ class Trainer:
         self.scheduler = self._make_scheduler()
         self.controller = build_controller(cfg.curriculum, total_steps=cfg.steps, seed=cfg.seed)
         self.w_loop = float(self.controller.weight)
-        self.structure_only_steps = cfg.model.structure_only_steps if cfg.weights is None else 0
+        self.structure_only_steps = cfg.model.structure_only_steps if cfg.from_scratch else 0
         self.step = 0
         self.skipped_total = 0
         self.last_generators: dict[str, torch.Tensor] = {}
@@ -223,7 +240,7 @@ class Trainer:
         if agent_stepped:
             progress = self.controller.progress_after(step)
             extra = {"total_loss": total} if self.controller.needs_total_loss else {}
-            self.controller.step(loop_mean, progress, **extra)
+            self.controller.step(loop_mean, progress, steps_done=step + 1, **extra)
             diagnostics = self.controller.diagnostics
             self.w_loop = broadcast_floats(self.world, [self.controller.weight])[0]
         self.step += 1

@@ -42,7 +42,23 @@ def test_starts_at_w0_and_stays_in_range():
     trace = _drive(ctrl, _losses(150))
     assert trace[0] == 0.15
     assert all(0.15 <= w <= 0.9 for w in trace)
-    assert len(set(trace[1:])) > 100  # it explores
+    # it explores: the untrained policy sits at w0 (action 0), so about half the draws lift
+    # the weight above it, each to a value of its own
+    assert len({w for w in trace[1:] if w > 0.15}) > 50
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_untrained_policy_gives_w0_and_the_start_stays_conservative(seed):
+    """The paper's start: w_loop low (0.1-0.2) at first. The untrained actor maps every state
+    to action 0 (w0), and over the first 30 steps, at the default exploration noise, the mean
+    weight stays within 0.1 of w0 (an actor starting at a = 0.5 had given w ~ 0.55)."""
+    ctrl = LoopWeightController(w0=0.1, wF=1.0, seed=seed)
+    states = torch.rand(200, 2, generator=torch.Generator().manual_seed(seed)) * torch.tensor([2.0, 6.0]) - 1.0
+    with torch.no_grad():
+        policy = ctrl.agent.actor(states)
+    assert float(policy.max()) <= 0.01  # w = w0 + 0.9 a <= w0 + 0.009 over the state space
+    trace = _drive(ctrl, _losses(30, seed=seed), total=3360)
+    assert abs(np.mean(trace) - 0.1) < 0.1, trace
 
 
 def test_same_seed_same_trace_different_seed_different_trace():
@@ -202,6 +218,7 @@ def test_actions_map_to_weights():
         w = ctrl.step(loss, (k + 1) / 40)
         d = ctrl.diagnostics
         assert w == pytest.approx(0.2 + 0.6 * d["action"], abs=1e-12)
+        assert d["policy_action"] == float(squash(torch.tensor(d["policy_logit"])))
         assert d["action"] == pytest.approx(min(1.0, max(0.0, d["policy_action"] + d["noise"])), abs=1e-7)
         assert 0.0 <= d["policy_action"] <= 1.0
 
@@ -264,3 +281,34 @@ def test_constructor_rejects_bad_settings():
         LoopWeightController(gamma=1.0)
     with pytest.raises(ValueError, match="reward"):
         LoopWeightController(reward="ema_improvement").load_state_dict(LoopWeightController().state_dict())
+
+
+def test_agent_clocks_count_optimisation_steps_not_calls():
+    """The paper's cadence (train every 30 steps, ~200 steps of exploration) is in training
+    steps. With steps that hold no loop clip (never reaching the agent, here every third), a
+    round is taken at the first call on or after each multiple of 30, and the noise follows
+    the run's step, exactly as for an agent fed every step."""
+    losses = _losses(300, seed=2)
+    every = LoopWeightController(seed=4, **dict(QUICK, learning_starts=0))
+    some = LoopWeightController(seed=4, **dict(QUICK, learning_starts=0))
+    trained_at = []
+    for k, loss in enumerate(losses):
+        every.step(loss, (k + 1) / 300, steps_done=k + 1)
+        if k % 3 == 0:  # a plain-clip step: the trainer does not call the agent
+            continue
+        rounds_before = some.rounds_done
+        some.step(loss, (k + 1) / 300, steps_done=k + 1)
+        d = some.diagnostics
+        assert d["noise_std"] == pytest.approx(some.noise.std(k), abs=1e-15)  # the run's step k
+        assert some.rounds_done == (k + 1) // QUICK["train_every"]
+        if some.rounds_done > rounds_before:
+            trained_at.append(k + 1)
+    train_every = QUICK["train_every"]
+    assert every.rounds_done == some.rounds_done == 300 // train_every
+    # each due round is taken at the first call on or after its step (steps 3j + 1 are skipped)
+    expected = sorted({next(s for s in range(m, 301) if (s - 1) % 3 != 0)
+                       for m in range(train_every, 301, train_every)})
+    assert trained_at == expected
+    assert some.agent_steps == 200 and some.clock == 300
+    with pytest.raises(ValueError, match="steps_done"):
+        some.step(1.0, 1.0, steps_done=10)

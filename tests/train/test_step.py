@@ -34,25 +34,37 @@ def training_set(tiny_cfg):
     return TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling), cfg
 
 
-def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set, one_thread):
-    """30 steps on one fixed clip (same frames, same patches every step) from random weights:
-    after the first steps' disturbance the losses fall; the last 10 steps' mean total loss is
-    well under the first 10 steps', and the loop loss falls further still."""
+@pytest.mark.parametrize("threads", [1, 2])
+def test_overfitting_one_clip_lowers_total_and_loop_loss(training_set, threads):
+    """40 steps on one fixed clip (same frames, same patches every step) from random weights at
+    a moderate constant lr: the median total loss of the last 10 steps is under half the loss
+    of the untrained network (step 0), and so is the loop loss.
+
+    The reference is step 0, which every float path computes alike, and the last steps are
+    summarised by their median: the first steps jump (to ~2x the start) and the path after
+    them depends on the rounding of the CPU and the thread count (at lr 3e-4 and 30 steps a
+    window-mean test passed at 0.47 on one CPU and failed at 0.84 on another). At lr 1e-4
+    the fall is steady: the ratio was 0.24-0.30 at 1 and 2 threads on an AVX2 EPYC."""
     ts, cfg = training_set
     from autoloop.curriculum import CurriculumConfig
 
-    cfg = _variant(cfg, steps=30, model={"iterations": 3, "structure_only_steps": 0},
-                   optimizer={"schedule": "constant", "lr": 3e-4},
+    cfg = _variant(cfg, steps=40, model={"iterations": 3, "structure_only_steps": 0},
+                   optimizer={"schedule": "constant", "lr": 1e-4},
                    curriculum=CurriculumConfig(kind="constant", w0=1.0, wF=1.0))
-    trainer = Trainer(cfg, World(), ts)
-    clip = shrink_clip(ts.sample(torch.Generator().manual_seed(3)), cfg.max_image_width)
-    assert clip.num_loop_pairs >= 1
-    records = [trainer.train_step([clip], [torch.Generator().manual_seed(5)]) for _ in range(cfg.steps)]
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        trainer = Trainer(cfg, World(), ts)
+        clip = shrink_clip(ts.sample(torch.Generator().manual_seed(3)), cfg.max_image_width)
+        assert clip.num_loop_pairs >= 1
+        records = [trainer.train_step([clip], [torch.Generator().manual_seed(5)]) for _ in range(cfg.steps)]
+    finally:
+        torch.set_num_threads(previous)
     total = np.array([r["loss"] for r in records])
     loop = np.array([r["loop"] for r in records])
     assert all(r["skipped"] == 0 and r["w_loop"] == 1.0 for r in records)
-    assert total[-10:].mean() < 0.75 * total[:10].mean(), total
-    assert loop[-10:].mean() < 0.5 * loop[:10].mean(), loop
+    assert np.median(total[-10:]) < 0.5 * total[0], total
+    assert np.median(loop[-10:]) < 0.5 * loop[0], loop
 
 
 def _snapshot(trainer):
