@@ -1,14 +1,17 @@
-# Fine-tuning run (autoloop.train.config.TrainConfig): the paper's and DPVO's settings.
+# Fine-tuning run (autoloop.train.config.TrainConfig): the paper's and DPVO's settings
+# (README, "Training hyperparameters": every value with its source).
 #   python scripts/finetune.py --config configs/finetune.yaml --data-root DATA --loops loops.db --weights dpvo.pth
 # Every key can be overridden with --set KEY=VALUE (e.g. --set optimizer.lr=1e-4); unknown keys are errors.
 
 seed: 0              # master seed: random init, clip stream, the forward's randomness, the agent
 steps: 3360          # optimiser steps (AutoLoop paper: 3,360)
 max_image_width: null  # shrink clips wider than this (px) before the forward; null = data resolution (DPVO)
-accumulation: 1      # clips per step on each process; effective batch = accumulation x processes
+accumulation: 8      # clips per step on each process; effective batch = accumulation x processes = 8 (paper:
+                     #   3.36K steps at batch 8); under torchrun --nproc_per_node 8 set accumulation=1 (the same run)
 data_roots: []       # dataset roots (TartanAir layout); --data-root DIR on the command line
 loops_db: null       # loop database from scripts/precompute_loops.py; --loops FILE
-weights: null        # dpvo.pth or an AutoLoop checkpoint (strict); null = random weights + warm-up; --weights
+weights: null        # REQUIRED: --weights dpvo.pth (or an AutoLoop checkpoint, strict keys), or --from-scratch
+                     #   (weights: scratch: random weights + structure-only warm-up); null is refused
 out: runs/finetune   # run folder; --out RUN_DIR
 force_resume: false  # resume although config/data differ from the checkpoint's; --force
 
@@ -19,7 +22,8 @@ curriculum: {}       # e.g. {kind: constant, w0: 0.5}; see configs/curriculum.ya
 
 sampling:            # the clip sampler (autoloop.sampling.SamplingConfig)
   num_frames: 15              # frames per clip (DPVO 15); a loop clip puts num_frames//2 around a, the rest around b (>= 6)
-  loop_clip_share: 0.75       # share of loop clips (>= 1 database pair, loop loss); the rest are plain DPVO clips without loop loss
+  loop_clip_share: 1.0        # share of loop clips (>= 1 database pair, loop loss), the paper's "all loss signals present";
+                              #   < 1 adds plain DPVO clips without loop loss (an ablation)
   exclude_dpvo_test: true     # exclude DPVO's 32 held-out TartanAir test trajectories (path suffix scene/scene/Easy/P011 ...)
   exclude: []                 # more sequences to exclude, as path suffixes or names under a root
   min_gt_overlap: 0.5         # keep only pairs whose stored ground-truth overlap is >= this (null: no overlap filter)
@@ -51,7 +55,8 @@ model:
   device: auto               # auto (cuda:LOCAL_RANK if available, else cpu) | cpu | cuda | cuda:N
 
 optimizer:
-  lr: 8.0e-5               # peak learning rate (DPVO, paper)
+  lr: 8.0e-5               # peak learning rate: DPVO's (the paper gives none). OneCycle re-warms from lr/25 over
+                           #   the first 1 % of steps on the converged model: this project's choice
   weight_decay: 1.0e-6     # AdamW weight decay
   grad_clip: 10.0          # global gradient-norm clip (null: none)
   schedule: onecycle       # onecycle (DPVO's OneCycleLR) | constant
@@ -72,3 +77,16 @@ checkpoint:
 logging:
   tensorboard: true    # RUN_DIR/tensorboard/
   progress: true       # tqdm bar (--no-progress)
+
+validation:            # VO on held-out sequences inside the run (the paper watches it: overfitting after step 420)
+  every: 140           # validate after every 140 steps and after the last (24 validations); 0 = off
+  dataset: tartanair   # reader of the held-out sequences
+  root: null           # null: the first data root, where DPVO's 32 held-out test trajectories live (excluded from training)
+  sequences: []        # names under the root; [] = the dataset config's list (tartanair: DPVO's 32 test trajectories)
+  trials: 1            # VO runs per sequence (median); eval.py's final numbers use 5
+  vo_config: configs/vo/default.yaml   # DPVO's default VO
+  vo_overrides: []     # KEY=VALUE overrides of the VO config
+  max_frames: null     # only the first N frames of each sequence (cheaper validations); null = all
+
+diagnostics:           # per-term gradient norms and cosines (autoloop/train/diagnostics.py)
+  every: 20            # on every 20th step: one extra backward per loss term; 0 = off

@@ -49,3 +49,8 @@ checkpoint:
 logging:
   tensorboard: true
   progress: true
+
+validation:
+  every: 0             # off (configs/finetune.yaml: on); set every, root and sequences to validate
+diagnostics:
+  every: 0             # off

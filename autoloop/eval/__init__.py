@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from autoloop.eval.config import EvalConfig
 from autoloop.eval.metrics import AteResult, EvaluationFailure, ate, ate_from_files
+from autoloop.eval.validation import Validator, trajectory_extent
 
-__all__ = ["EvalConfig", "main", "AteResult", "EvaluationFailure", "ate", "ate_from_files"]
+__all__ = ["EvalConfig", "main", "AteResult", "EvaluationFailure", "Validator", "ate", "ate_from_files", "trajectory_extent"]
 
 
 def main(config: EvalConfig):

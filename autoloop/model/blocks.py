@@ -6,6 +6,8 @@ upstream DPVO exactly, so that an upstream state dict loads with strict key chec
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -16,6 +18,8 @@ from autoloop.ops.soft_agg import soft_agg
 __all__ = [
     "GatedResidual",
     "GradientClip",
+    "record_gradient_clip",
+    "replay_gradient_clip",
     "InstanceNorm",
     "ResidualBlock",
     "SoftAgg",
@@ -92,6 +96,40 @@ class InstanceNorm(nn.Module):
         return f"{self.channels}, eps={self.eps}"
 
 
+class _ClipState:
+    """Mode of the gradient clip: ``record`` its factors, or ``replay`` them. Process-wide, not
+    per thread: on CUDA the autograd engine runs backwards on its own device threads."""
+
+    record = False
+    replay = False
+
+
+_CLIP_STATE = _ClipState()
+
+
+@contextlib.contextmanager
+def record_gradient_clip():
+    """Backwards inside keep, per clip site, the factor ``clamp(g) / g`` their clip applied."""
+    previous, _CLIP_STATE.record = _CLIP_STATE.record, True
+    try:
+        yield
+    finally:
+        _CLIP_STATE.record = previous
+
+
+@contextlib.contextmanager
+def replay_gradient_clip():
+    """Backwards inside (over a graph a recorded backward kept) scale each clip site's
+    gradient by the recorded factor instead of clamping it: linear in the loss, so the
+    gradients of the parts of a loss add up to the recorded backward's gradient exactly
+    (``autoloop.train.diagnostics`` splits the update by loss term this way)."""
+    previous, _CLIP_STATE.replay = _CLIP_STATE.replay, True
+    try:
+        yield
+    finally:
+        _CLIP_STATE.replay = previous
+
+
 class _ClipGradient(torch.autograd.Function):
     """Identity forward; backward replaces NaN by 0 and clamps to [-bound, bound]."""
 
@@ -103,7 +141,12 @@ class _ClipGradient(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         grad = torch.nan_to_num(grad, nan=0.0, posinf=ctx.bound, neginf=-ctx.bound)
-        return grad.clamp(-ctx.bound, ctx.bound), None
+        if _CLIP_STATE.replay and getattr(ctx, "factor", None) is not None:
+            return grad * ctx.factor, None
+        clipped = grad.clamp(-ctx.bound, ctx.bound)
+        if _CLIP_STATE.record:
+            ctx.factor = torch.where(grad != 0, clipped / torch.where(grad != 0, grad, 1.0), 1.0)
+        return clipped, None
 
 
 def clip_gradient(x: torch.Tensor, bound: float = 0.01) -> torch.Tensor:

@@ -71,6 +71,15 @@ def _config_from_args(args):
     return dataclasses.replace(cfg, **changes)
 
 
+def _validator(cfg):
+    """The evaluation-backed validator of ``cfg.validation`` (rank 0 validates), or None when off."""
+    if cfg.validation.every == 0 or int(os.environ.get("RANK", "0")) != 0:
+        return None
+    from autoloop.eval.validation import Validator
+
+    return Validator(cfg.validation, cfg.out, cfg.data_roots, cfg.model.device)
+
+
 def _terminate_like_ctrl_c(signum, frame):
     raise KeyboardInterrupt
 
@@ -90,7 +99,7 @@ def cli(argv=None) -> int:
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
     try:
         cfg = _config_from_args(args)
-        main(cfg, resume=args.resume, time_limit_minutes=args.time_limit)
+        main(cfg, resume=args.resume, time_limit_minutes=args.time_limit, validator=_validator(cfg))
     except (ConfigError, DataError, ResumeError, CheckpointError, FileNotFoundError) as err:
         print(f"finetune: error: {err}", file=sys.stderr)
         return 2

@@ -30,6 +30,7 @@ from autoloop.sampling.config import SamplingConfig
 
 __all__ = [
     "CheckpointConfig",
+    "DiagnosticsConfig",
     "LogConfig",
     "LossConfig",
     "ModelConfig",
@@ -37,6 +38,7 @@ __all__ = [
     "SCRATCH",
     "SamplingConfig",
     "TrainConfig",
+    "ValidationConfig",
     "load_train_config",
 ]
 
@@ -140,6 +142,49 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
+class ValidationConfig:
+    """VO on held-out sequences inside the run, scored by the evaluation ``eval.py`` runs."""
+
+    #: validate every this many steps and after the last one; 0: never
+    every: int = 0
+    #: benchmark reader of the held-out sequences (``autoloop.data.benchmarks``)
+    dataset: str = "tartanair"
+    #: their root; null: the run's first data root (there, with the tartanair reader and no
+    #: ``sequences``, DPVO's 32 held-out test trajectories, which training excludes)
+    root: Optional[Path] = None
+    #: sequences to validate on (reader names); empty: the dataset config's list
+    sequences: list[str] = field(default_factory=list)
+    #: VO runs per sequence; a sequence's ATE is their median (trial k seeded 1234 + k)
+    trials: int = 1
+    #: VO config (a path, or a name under configs/vo/)
+    vo_config: Path = Path("configs/vo/default.yaml")
+    #: KEY=VALUE overrides of the VO config
+    vo_overrides: list[str] = field(default_factory=list)
+    #: only the first N frames (after the stride) of each sequence; null: all
+    max_frames: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        if self.every < 0:
+            raise ValueError(f"validation.every must be >= 0 (0: off), got {self.every}")
+        if self.trials < 1:
+            raise ValueError(f"validation.trials must be >= 1, got {self.trials}")
+        if self.max_frames is not None and self.max_frames < 8:
+            raise ValueError(f"validation.max_frames must be >= 8 or null, got {self.max_frames}")
+
+
+@dataclass(frozen=True)
+class DiagnosticsConfig:
+    """What each weighted loss term alone does to the update (one extra backward per term)."""
+
+    #: every this many steps (from step 0); 0: never
+    every: int = 0
+
+    def __post_init__(self) -> None:
+        if self.every < 0:
+            raise ValueError(f"diagnostics.every must be >= 0 (0: off), got {self.every}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """A fine-tuning run."""
 
@@ -176,6 +221,8 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     logging: LogConfig = field(default_factory=LogConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    diagnostics: DiagnosticsConfig = field(default_factory=DiagnosticsConfig)
 
     @property
     def from_scratch(self) -> bool:
@@ -195,7 +242,8 @@ class TrainConfig:
 SCRATCH = "scratch"
 
 #: keys whose change does not change the numbers of a run (allowed when resuming)
-RESUME_FREE_KEYS = ("out", "force_resume", "logging", "checkpoint", "curriculum_file", "data_roots", "loops_db")
+RESUME_FREE_KEYS = ("out", "force_resume", "logging", "checkpoint", "curriculum_file", "data_roots", "loops_db",
+                    "validation", "diagnostics")
 
 
 _FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")

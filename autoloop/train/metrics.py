@@ -30,7 +30,11 @@ __all__ = ["RECORD_KEYS", "TENSORBOARD_TAGS", "MetricsLog", "read_metrics"]
 RECORD_KEYS = (
     "step", "loss", "flow", "pose", "loop", "w_loop", "next_w_loop", "lr", "grad_norm", "skipped",
     "skipped_total", "structure_only", "clips", "loop_clips", "loop_pairs_per_clip", "agent_stepped",
-    "action", "noise", "reward", "critic_loss", "q_value", "step_time",
+    "action", "noise", "reward", "critic_loss", "q_value",
+    # per-term gradient diagnostics (autoloop.train.diagnostics), null except every diagnostics.every steps
+    "grad_flow", "grad_pose", "grad_loop", "grad_total", "grad_cos_flow_total", "grad_cos_pose_total",
+    "grad_cos_loop_total", "loop_grad_share", "grad_sum_residual",
+    "step_time",
 )
 
 #: record key -> TensorBoard tag
@@ -41,6 +45,10 @@ TENSORBOARD_TAGS = {
     "lr": "optim/lr", "grad_norm": "optim/grad_norm", "skipped_total": "optim/skipped_steps",
     "loop_pairs_per_clip": "data/loop_pairs_per_clip", "loop_clips": "data/loop_clips",
     "step_time": "time/step_s",
+    "grad_flow": "grad/flow", "grad_pose": "grad/pose", "grad_loop": "grad/loop", "grad_total": "grad/total",
+    "grad_cos_loop_total": "grad/cos_loop_total", "grad_cos_flow_total": "grad/cos_flow_total",
+    "grad_cos_pose_total": "grad/cos_pose_total", "loop_grad_share": "grad/loop_share",
+    "grad_sum_residual": "grad/sum_residual",
 }
 
 
@@ -114,6 +122,11 @@ class MetricsLog:
                                   pose=f"{record['pose']:.3g}", loop=f"{record['loop']:.3g}",
                                   w=f"{record['w_loop']:.3f}", refresh=False)
             self._bar.update(1)
+
+    @property
+    def writer(self):
+        """The TensorBoard ``SummaryWriter`` (None without TensorBoard or on other ranks)."""
+        return self._writer
 
     def message(self, text: str) -> None:
         """A line printed above the bar."""

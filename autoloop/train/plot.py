@@ -10,6 +10,7 @@ when it acted, and the learning rate on a second axis. Skipped steps are marked.
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +59,10 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 2
         f"{weights['pose_weight']:g}·pose": weights["pose_weight"] * _series(records, "pose"),
         "w_loop·loop": w_loop * _series(records, "loop"),
     }
-    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1.2]})
+    validations = _read_validations(run_dir)
+    panels = 4 if validations else 3
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 9 + 2.5 * (panels - 3)), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 1, 1.2, 1.4][:panels]})
     for (name, values), colour in zip(terms.items(), ["black", "tab:blue", "tab:green", "tab:red"]):
         positive = np.where(values > 0, values, np.nan)
         axes[0].plot(steps, positive, color=colour, alpha=0.25, linewidth=0.8)
@@ -79,20 +83,58 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 2
     axes[1].set_ylabel("loop loss")
     axes[1].legend(loc="upper right", fontsize=8)
 
+    share = _series(records, "loop_grad_share")
+    if np.isfinite(share).any():  # diagnostics: the loop term's share of the gradient norm
+        share_axis = axes[1].twinx()
+        share_axis.plot(steps, share, "o", color="tab:brown", markersize=3, label="‖∇ w·L_loop‖ / ‖∇ total‖")
+        share_axis.set_ylabel("loop gradient share", color="tab:brown")
+        share_axis.legend(loc="upper left", fontsize=8)
+
     axes[2].step(steps, w_loop, where="post", color="tab:purple", label="w_loop applied")
     axes[2].set_ylabel("w_loop")
-    axes[2].set_xlabel("step")
+    axes[panels - 1].set_xlabel("step")
     lr_axis = axes[2].twinx()
     lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label="learning rate")
     lr_axis.set_ylabel("lr", color="gray")
     handles = axes[2].get_legend_handles_labels()[0] + lr_axis.get_legend_handles_labels()[0]
     axes[2].legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
+    if validations:
+        _plot_validations(axes[3], validations)
     fig.tight_layout()
     out = Path(out) if out is not None else run_dir / "training.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _read_validations(run_dir: Path) -> list[dict]:
+    path = run_dir / "validation.jsonl"
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _plot_validations(axis, validations: list[dict]) -> None:
+    """The in-run validation: mean ATE (and each sequence's), the best step marked."""
+    steps = np.array([v["step"] for v in validations], dtype=float)
+    mean = np.array([np.nan if v.get("ate_mean") is None else v["ate_mean"] for v in validations])
+    names = sorted({name for v in validations for name in (v.get("ate") or {})})
+    for name in names:
+        values = [np.nan if (v.get("ate") or {}).get(name) is None else v["ate"][name] for v in validations]
+        axis.plot(steps, values, "-", alpha=0.35, linewidth=0.9, label=name if len(names) <= 6 else None)
+    axis.plot(steps, mean, "o-", color="black", linewidth=1.6, label="mean ATE")
+    best = validations[-1].get("best")
+    if best:
+        axis.axvline(best["step"], color="tab:green", linestyle=":", label=f"best (step {best['step']})")
+    axis.set_ylabel("validation ATE (m)")
+    axis.legend(loc="upper right", fontsize=7, ncol=2)
 
 
 def main(argv=None) -> int:

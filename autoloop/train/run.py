@@ -7,6 +7,9 @@ Run folder ``cfg.out``::
     tensorboard/         TensorBoard scalars
     checkpoints/step_NNNNNNN.pt   the newest ``checkpoint.keep`` checkpoints
     model.pth            the newest weights alone: a plain DPVO state dict
+    validation.jsonl     one record per validation (with a validator; autoloop.train.validation_log)
+    validation/step_NNNNNNN/   each validation's weights and its eval.py run folder
+    best.pth, best.json  the weights (plain state dict) and record of the best validation
     data_summary.json    what each data filter kept
 
 Starting into a folder that already holds checkpoints without ``resume`` is refused (so a
@@ -27,6 +30,8 @@ from autoloop.train.config import RESUME_FREE_KEYS, TrainConfig
 from autoloop.train.distributed import World, broadcast_floats, setup, teardown
 from autoloop.train.metrics import MetricsLog
 from autoloop.train.trainer import Trainer, check_starting_weights
+from autoloop.train.validation_log import Validate, ValidationLog
+from autoloop.train.validation_log import describe as describe_validation
 from autoloop.utils.io import atomic_write_text
 
 __all__ = ["main", "build_training_set", "ResumeError"]
@@ -44,10 +49,11 @@ def build_training_set(cfg: TrainConfig, world: World):
                              rank=world.rank, world_size=world.world_size)
 
 
-def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str, log) -> Optional[Path]:
+def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str, log):
+    """Load the newest checkpoint into ``trainer``; returns its path and the best validation so far."""
     found = load_latest(run_dir)
     if found is None:
-        return None
+        return None, None
     path, payload = found
     training = payload["training"]
     problems = config_differences(payload.get("config") or {}, to_dict(cfg), RESUME_FREE_KEYS)
@@ -63,11 +69,11 @@ def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str,
             raise ResumeError(text + "\nrerun with the checkpoint's settings, or pass --force to resume anyway")
         log(text + "\n(--force: resuming anyway)")
     trainer.load_training_state(payload["state_dict"], training, reschedule=bool(problems))
-    return path
+    return path, training.get("validation_best")
 
 
 def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None,
-         time_limit_minutes: Optional[float] = None) -> dict:
+         time_limit_minutes: Optional[float] = None, validator: Optional[Validate] = None) -> dict:
     """Run (or resume) the fine-tuning ``cfg`` describes; returns a summary dict.
 
     Args:
@@ -77,6 +83,10 @@ def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None,
         time_limit_minutes: stop after the first step that ends past this much wall time
             (counted from the first step), with a checkpoint; ``summary["finished"]`` is then
             False and ``resume=True`` continues exactly where it stopped.
+        validator: ``validator(step, state_dict) -> record``, called every
+            ``cfg.validation.every`` steps and after the last (``autoloop.eval.Validator``
+            runs the evaluation of ``eval.py``; ``scripts/finetune.py`` builds it from the
+            config). None: no validation, whatever the config says.
 
     Raises:
         autoloop.sampling.DataError: unusable data (before any step).
@@ -86,7 +96,7 @@ def main(cfg: TrainConfig, resume: bool = False, training_set: Any = None,
     check_starting_weights(cfg)  # before the (slow) data checks
     world = setup(cfg.model.device)
     try:
-        summary = _run(cfg, world, resume, training_set, time_limit_minutes)
+        summary = _run(cfg, world, resume, training_set, time_limit_minutes, validator)
     except BaseException:
         teardown(world, barrier=False)  # other ranks may be gone: no final barrier
         raise
@@ -103,7 +113,7 @@ def _out_of_time(world: World, started: float, limit_minutes: Optional[float]) -
 
 
 def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
-         time_limit_minutes: Optional[float] = None) -> dict:
+         time_limit_minutes: Optional[float] = None, validator: Optional[Validate] = None) -> dict:
     run_dir = Path(cfg.out)
     say = (lambda text: print(text, flush=True)) if world.is_main else (lambda text: None)
     if not resume and list_checkpoints(run_dir):  # before the (slow) data checks
@@ -114,8 +124,9 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
     fingerprint = training_set.fingerprint()
     resolved = dataclasses.replace(cfg, curriculum_file=None)
     trainer = Trainer(resolved, world, training_set)
+    best = None
     if resume:
-        path = _resume(trainer, resolved, run_dir, fingerprint, say)
+        path, best = _resume(trainer, resolved, run_dir, fingerprint, say)
         say(f"resumed from {path} at step {trainer.step}" if path else f"--resume: no checkpoint in {run_dir}, starting at step 0")
 
     if world.is_main:
@@ -129,6 +140,11 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
                if cfg.from_scratch else f"{cfg.weights}"))
     log = MetricsLog(run_dir, trainer.step, cfg.steps, enabled=world.is_main,
                      tensorboard=cfg.logging.tensorboard, progress=cfg.logging.progress)
+    if cfg.validation.every and validator is None and world.is_main:
+        say("note: validation.every is set but no validator was given, so the run does not validate "
+            "(pass validator=autoloop.eval.Validator(cfg.validation, cfg.out, cfg.data_roots))")
+    validations = ValidationLog(run_dir, cfg.validation.every, cfg.steps, validator if world.is_main else None,
+                                trainer.step, best, log.writer)
     config_dict = to_dict(resolved)
     last_record: dict = {}
     started, stopped_early = time.monotonic(), False
@@ -140,11 +156,13 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
             if record["skipped"]:
                 log.message(f"step {record['step']}: non-finite loss or gradient, step skipped "
                             f"({trainer.skipped_total} so far)")
+            if validations.due(trainer.step):
+                log.message(describe_validation(validations.run(trainer.step, trainer.weights())))
             stopped_early = trainer.step < cfg.steps and _out_of_time(world, started, time_limit_minutes)
             if world.is_main and (trainer.step % cfg.checkpoint.every == 0 or trainer.step == cfg.steps
                                   or stopped_early):
-                save_checkpoint(run_dir, trainer.step, trainer.module, config_dict,
-                                trainer.training_state(fingerprint), cfg.checkpoint.keep)
+                state = dict(trainer.training_state(fingerprint), validation_best=validations.best)
+                save_checkpoint(run_dir, trainer.step, trainer.module, config_dict, state, cfg.checkpoint.keep)
             if stopped_early:
                 say(f"time limit of {time_limit_minutes:g} min reached after step {trainer.step} of {cfg.steps}: "
                     f"checkpoint written; rerun with --resume to continue")
@@ -152,6 +170,7 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
     finally:
         log.close()
     summary = {"run_dir": str(run_dir), "steps": trainer.step, "finished": trainer.step >= cfg.steps,
+               "best_validation": validations.best,
                "skipped_steps": trainer.skipped_total,
                "model": str(run_dir / "model.pth"), "w_loop": trainer.w_loop,
                "parameters_sha256": parameters_digest(trainer.weights()), "last": last_record}

@@ -45,9 +45,11 @@ import torch
 from autoloop.config import to_dict
 from autoloop.curriculum import build_controller
 from autoloop.losses.total import LoopTargets, total_loss
+from autoloop.model.blocks import record_gradient_clip
 from autoloop.model.network import AutoLoopNet
 from autoloop.train.checkpoints import capture_rng, model_state_dict, restore_rng
 from autoloop.train.config import TrainConfig
+from autoloop.train.diagnostics import DIAGNOSTIC_KEYS, TermGradients
 from autoloop.train.distributed import World, all_reduce_sum, broadcast_floats
 from autoloop.train.resize import shrink_clip
 
@@ -185,6 +187,9 @@ class Trainer:
 
         flow = pose = total = loop_sum = 0.0
         loop_clips = pairs = nonfinite = 0
+        every = cfg.diagnostics.every
+        term_grads = (TermGradients(list(self.module.parameters()))
+                      if every and step % every == 0 and not structure_only else None)
         for micro, clip in enumerate(clips):
             last = micro == len(clips) - 1
             sync = contextlib.nullcontext() if (last or not self.world.distributed) else self.model.no_sync()
@@ -202,7 +207,13 @@ class Trainer:
                 # not pre-scaled by 1/accumulation: the update operator's gradient clip (±0.01
                 # on its activations' gradients, DPVO's) is not linear in the loss scale, so
                 # each clip's gradient must be the one DPVO computes for that clip alone
-                terms.total.backward()
+                if term_grads is None:
+                    terms.total.backward()
+                else:  # the same backward, keeping the graph and the clip's factors for the split
+                    with record_gradient_clip():
+                        terms.total.backward(retain_graph=True)
+                    term_grads.add({"flow": terms.flow_weight * terms.flow, "pose": terms.pose_weight * terms.pose,
+                                    "loop": terms.loop_weight * terms.loop})
             values = [float(terms.flow.detach()), float(terms.pose.detach()), float(terms.total.detach()),
                       float(terms.loop.detach())]
             if not all(math.isfinite(v) for v in values):
@@ -219,6 +230,7 @@ class Trainer:
         loop_clips, pairs, nonfinite = int(reduced[4]), int(reduced[5]), int(reduced[6])
         loop_mean = loop_sum / loop_clips if loop_clips else 0.0
 
+        diagnosed = term_grads.record([p.grad for p in term_grads.params]) if term_grads is not None else {}
         params = [p for p in self.module.parameters() if p.grad is not None]
         if len(clips) > 1:  # sum over this rank's clips -> mean (DDP already averaged over ranks)
             for p in params:
@@ -266,6 +278,7 @@ class Trainer:
             "reward": diagnostics.get("reward"),
             "critic_loss": diagnostics.get("critic_loss"),
             "q_value": diagnostics.get("q_value"),
+            **{key: diagnosed.get(key) for key in DIAGNOSTIC_KEYS},
             "step_time": time.perf_counter() - t0,
         }
 

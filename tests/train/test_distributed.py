@@ -93,3 +93,37 @@ def test_two_gloo_ranks_agree_and_equal_the_single_process_step(ddp_run, tiny_cf
     single_gradient = _first_gradient(single.optimizer.state_dict(), names)
     for name in names:
         torch.testing.assert_close(single_gradient[name], ddp_gradient[name], rtol=1e-3, atol=1e-6, msg=name)
+
+
+def test_effective_batch_eight_is_processes_times_accumulation(train_data, tiny_cfg, tmp_path, one_thread):
+    """The paper's batch of 8 formed two ways: 2 gloo ranks x accumulation 4 take the step that
+    one process with accumulation 8 takes on the same eight clips (clip k of a step is the
+    same wherever it is drawn)."""
+    import json
+
+    from autoloop.sampling import TrainingSet
+    from autoloop.train.distributed import World
+    from autoloop.train.trainer import Trainer
+
+    out = tmp_path / "run"
+    command = finetune_command(train_data, out, steps=1, sets=[*SETS, "accumulation=4"])
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *command[1:]]
+    result = subprocess.run(command, cwd=REPO, env=run_env(), capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, f"{result.stdout}\n{result.stderr}"
+    record = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
+    assert record["clips"] == 8
+
+    cfg = dataclasses.replace(tiny_cfg, steps=1, accumulation=8,
+                              model=dataclasses.replace(tiny_cfg.model, structure_only_steps=0))
+    single = Trainer(cfg, World(), TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling))
+    mine = single.train_step(single.draw_clips())
+    assert mine["clips"] == 8
+    assert mine["loss"] == pytest.approx(record["loss"], rel=1e-5)
+    assert mine["grad_norm"] == pytest.approx(record["grad_norm"], rel=1e-4)
+    assert mine["loop_clips"] == record["loop_clips"]
+    names = [name for name, _ in single.module.named_parameters()]
+    checkpoint = torch.load(out / "checkpoints" / "step_0000001.pt", map_location="cpu", weights_only=True)
+    ddp_gradient = _first_gradient(checkpoint["training"]["optimizer"], names)
+    single_gradient = _first_gradient(single.optimizer.state_dict(), names)
+    for name in names:
+        torch.testing.assert_close(single_gradient[name], ddp_gradient[name], rtol=1e-3, atol=1e-6, msg=name)

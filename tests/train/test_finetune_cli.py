@@ -125,3 +125,32 @@ def test_existing_run_is_not_overwritten(smoke_run, train_data):
     out, _ = smoke_run
     result = run_finetune(train_data, out, steps=3, check=False)
     assert result.returncode == 2 and "--resume" in result.stderr
+
+
+def test_no_starting_weights_is_refused_with_one_line(train_data, tmp_path):
+    """Neither --weights nor --from-scratch (nor weights: in the config): exit 2, one line
+    naming both options, nothing written; --weights and --from-scratch together are a usage error."""
+    out = tmp_path / "run"
+    result = run_finetune(train_data, out, sets=["weights=null"], check=False)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines == ["finetune: error: no starting weights: pass --weights FILE (dpvo.pth or an AutoLoop "
+                     "checkpoint) or --from-scratch (config: weights: scratch)"]
+    assert not out.exists()
+    both = run_finetune(train_data, out, "--weights", str(tmp_path / "w.pth"), "--from-scratch", check=False)
+    assert both.returncode == 2 and "not allowed with argument" in both.stderr
+
+
+def test_time_limit_stops_with_a_checkpoint_and_resume_continues(train_data, tmp_path):
+    """--time-limit 0 stops after the first step with a checkpoint; --resume finishes the run,
+    and its metrics equal an uninterrupted run's."""
+    stopped, whole = tmp_path / "stopped", tmp_path / "whole"
+    first = run_finetune(train_data, stopped, "--time-limit", "0", steps=3)
+    assert "time limit of 0 min reached after step 1 of 3" in first.stdout
+    assert (stopped / "checkpoints" / "step_0000001.pt").is_file()
+    run_finetune(train_data, stopped, "--resume", steps=3)
+    run_finetune(train_data, whole, steps=3)
+    strip = lambda line: {k: v for k, v in json.loads(line).items() if k != "step_time"}  # noqa: E731
+    a = [strip(line) for line in (stopped / "metrics.jsonl").read_text().splitlines()]
+    b = [strip(line) for line in (whole / "metrics.jsonl").read_text().splitlines()]
+    assert len(a) == 3 and a == b

@@ -1,0 +1,130 @@
+"""Validation inside a run (through the evaluation of eval.py) and the per-term gradient
+diagnostics: what a researcher reads in a run folder to tell whether the loop loss matters."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from autoloop.train.distributed import World
+from autoloop.train.trainer import Trainer
+
+
+def _with(cfg, **sections):
+    changes = {}
+    for name, values in sections.items():
+        changes[name] = dataclasses.replace(getattr(cfg, name), **values) if isinstance(values, dict) else values
+    return dataclasses.replace(cfg, **changes)
+
+
+def test_diagnostics_split_the_gradient_into_its_three_terms(tiny_cfg, one_thread):
+    """On a diagnostic step: each weighted term's part of the gradient, finite norms; the three
+    add up to the step's gradient; the total's norm is the one the optimiser clipped; every
+    other step leaves the keys null."""
+    from autoloop.curriculum import CurriculumConfig
+    from autoloop.sampling import TrainingSet
+
+    cfg = _with(tiny_cfg, steps=3, model={"structure_only_steps": 0}, diagnostics={"every": 2},
+                curriculum=CurriculumConfig(kind="constant", w0=0.5, wF=0.5))
+    ts = TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling)
+    trainer = Trainer(cfg, World(), ts)
+    records = []
+    for _ in range(cfg.steps):
+        clips = trainer.draw_clips()
+        records.append(trainer.train_step(clips))
+    first, second = records[0], records[1]
+    assert first["loop_clips"] == 1
+    for key in ("grad_flow", "grad_pose", "grad_loop", "grad_total"):
+        assert first[key] is not None and math.isfinite(first[key]) and first[key] > 0, key
+    assert first["grad_total"] == pytest.approx(first["grad_norm"], rel=1e-5)
+    # exact but for float32 round-off (2e-5 measured): the parts pass DPVO's in-network clip
+    # with the factors the step's backward applied; clipped alone they missed by 7 %
+    assert first["grad_sum_residual"] < 1e-4
+    for key in ("grad_cos_flow_total", "grad_cos_pose_total", "grad_cos_loop_total"):
+        assert -1.0 <= first[key] <= 1.0
+    assert first["loop_grad_share"] == pytest.approx(first["grad_loop"] / first["grad_total"])
+    assert all(second[key] is None for key in ("grad_flow", "grad_loop", "grad_sum_residual"))
+    assert records[2]["grad_loop"] is not None
+
+
+def test_diagnostics_change_no_number_of_the_step(tiny_cfg, one_thread):
+    """The extra backwards leave the step's own gradient (and so the weights) bit-identical."""
+    from autoloop.sampling import TrainingSet
+
+    cfg = _with(tiny_cfg, steps=2, model={"structure_only_steps": 0})
+    ts = TrainingSet.build(cfg.data_roots, cfg.loops_db, cfg.sampling)
+    plain, diagnosed = Trainer(cfg, World(), ts), Trainer(_with(cfg, diagnostics={"every": 1}), World(), ts)
+    a, b = plain.train_step(plain.draw_clips()), diagnosed.train_step(diagnosed.draw_clips())
+    assert a["loss"] == b["loss"] and a["grad_norm"] == b["grad_norm"]
+    for x, y in zip(plain.module.parameters(), diagnosed.module.parameters()):
+        assert torch.equal(x, y)
+
+
+@pytest.fixture(scope="module")
+def heldout_scene(tmp_path_factory):
+    """One generated 160x120 scene that training never sees (another seed, world and path)."""
+    from autoloop.data.synthetic import SyntheticConfig, generate
+
+    root = tmp_path_factory.mktemp("heldout")
+    generate(root / "street_loop_h", SyntheticConfig(frames=40, width=160, height=120, seed=777, world="street",
+                                                     path="loop"))
+    return root
+
+
+def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, heldout_scene, tmp_path, one_thread):
+    """A tiny run validating every 2 steps on a held-out generated scene through eval.main:
+    validation.jsonl has a finite ATE per validation (steps 2 and 3, the last), each
+    validation's eval folder holds results.json, best.pth is a plain state dict that loads
+    strictly, and the global random stream of the run is untouched (same metrics as a run
+    without validation)."""
+    from autoloop.eval.validation import Validator
+    from autoloop.model.checkpoint import load_state_dict_checked
+    from autoloop.model.network import AutoLoopNet
+    from autoloop.train import main
+
+    validation = {"every": 2, "root": heldout_scene, "sequences": ["street_loop_h"], "trials": 1,
+                  "vo_config": "configs/vo/synthetic.yaml", "vo_overrides": ["motion_probe_thresh=0.0"]}
+    cfg = _with(tiny_cfg, steps=3, out=tmp_path / "run", validation=validation,
+                logging={"progress": False, "tensorboard": True})
+    summary = main(cfg, validator=Validator(cfg.validation, cfg.out, cfg.data_roots, "cpu"))
+    records = [json.loads(line) for line in (cfg.out / "validation.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [2, 3]
+    for r in records:
+        assert r["ate_mean"] is not None and math.isfinite(r["ate_mean"]) and r["failed"] == 0
+        assert r["ate_relative_mean"] > 0 and r["seconds"] > 0
+        assert (cfg.out / "validation" / f"step_{r['step']:07d}" / "results.json").is_file()
+    best = min(records, key=lambda r: r["score"])
+    assert summary["best_validation"]["step"] == best["step"]
+    state = torch.load(cfg.out / "best.pth", map_location="cpu", weights_only=True)
+    load_state_dict_checked(AutoLoopNet(), state, strict=True, source="best.pth")
+    saved = torch.load(cfg.out / "validation" / f"step_{best['step']:07d}" / "model.pth", weights_only=True)
+    assert all(torch.equal(state[k], saved[k]) for k in state)
+
+    plain = _with(cfg, out=tmp_path / "plain", validation={"every": 0})
+    main(plain)
+    steps = [json.loads(line) for line in (cfg.out / "metrics.jsonl").read_text().splitlines()]
+    again = [json.loads(line) for line in (plain.out / "metrics.jsonl").read_text().splitlines()]
+    strip = lambda r: {k: v for k, v in r.items() if k != "step_time"}  # noqa: E731
+    assert [strip(r) for r in steps] == [strip(r) for r in again]
+
+
+def test_plot_training_draws_the_validation(tmp_path):
+    """plot_training.py adds the validation ATE panel when the run has validation.jsonl."""
+    from autoloop.train.plot import plot_run
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rng = np.random.default_rng(0)
+    lines = [json.dumps({"step": s, "loss": 5 - s / 10, "flow": 2.0, "pose": 0.2, "loop": 0.01, "w_loop": 0.1,
+                         "lr": 1e-4, "skipped": 0, "loop_clips": 1, "structure_only": 0}) for s in range(30)]
+    (run / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    vals = [json.dumps({"step": s, "ate_mean": float(rng.uniform(0.1, 1)), "ate_relative_mean": 0.1,
+                        "ate": {"a": 0.2}, "best": None}) for s in (10, 20, 30)]
+    (run / "validation.jsonl").write_text("\n".join(vals) + "\n")
+    path = plot_run(run)
+    assert path.is_file() and path.stat().st_size > 10_000
