@@ -6,6 +6,7 @@
     python scripts/eval.py --dataset tum --root data/tum --weights dpvo.pth --sequences rgbd_dataset_freiburg1_xyz
     python scripts/eval.py --dataset tartanair --root data/tartanair_test --split test --weights dpvo.pth
     python scripts/eval.py --dataset tartanair --root data/synthetic --sequences room_loop_000 --oracle --trials 1
+    python scripts/eval.py --dataset tartanair --root data/heldout --baseline constant-velocity --trials 1
 
 Writes into --out: per-sequence trajectories (TUM, one per trial), results.json, results.csv,
 results.md (the paper's table with DPVO's and AutoLoop's published numbers) and top-view PNGs.
@@ -42,6 +43,9 @@ def build_parser():
                    help="tartanair: DPVO's 32 validation trajectories (default) or the ECCV 2020 mono test split")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/eval/<dataset>)")
     p.add_argument("--oracle", action="store_true", help="ground-truth oracle update (generated data with depth)")
+    p.add_argument("--baseline", choices=["constant-velocity"], default=None,
+                   help="score a baseline instead of the network: constant-velocity = the motion model alone, "
+                        "started from the first 8 frames' ground-truth poses (autoloop/eval/baselines.py)")
     p.add_argument("--stride", type=int, default=None, help="frame stride (default: the dataset's protocol)")
     p.add_argument("--max-frames", type=int, default=None, help="only the first N frames of each sequence")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -68,7 +72,8 @@ def main(argv=None) -> int:
             weights=args.weights, sequences=list(args.sequences), trials=args.trials, seed=args.seed,
             vo_config=args.config, vo_overrides=list(args.vo_overrides), dataset_config=args.dataset_config,
             dataset_overrides=dataset_overrides, stride=args.stride, oracle=args.oracle,
-            device=args.device, max_frames=args.max_frames, plots=not args.no_plots, resume=not args.no_resume,
+            baseline=args.baseline, device=args.device, max_frames=args.max_frames, plots=not args.no_plots,
+            resume=not args.no_resume,
             progress=not args.no_progress)
         run = eval_main(config)
         return 1 if any(s.status != "ok" for s in run.sequences) else 0

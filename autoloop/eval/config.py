@@ -49,6 +49,9 @@ class EvalConfig:
     #: replace the network's update by the ground-truth oracle (needs the depth side folder
     #: of generated data): proves the reader + VO + metric chain
     oracle: bool = False
+    #: run a baseline instead of the network: "constant-velocity" (the motion model alone from
+    #: the first 8 frames' ground-truth poses, autoloop.eval.baselines); None: the VO
+    baseline: Optional[str] = None
     #: torch device of the VO
     device: str = "cpu"
     #: only the first N frames (after the stride) of each sequence; None = all (quick checks)
@@ -63,6 +66,10 @@ class EvalConfig:
     table_methods: list[str] = field(default_factory=lambda: ["DPVO", "AutoLoop"])
 
     def __post_init__(self):
+        if self.baseline is not None and self.baseline not in ("constant-velocity",):
+            raise ValueError(f"baseline must be 'constant-velocity' or null, got {self.baseline!r}")
+        if self.baseline is not None and self.oracle:
+            raise ValueError("baseline and oracle exclude each other")
         if self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
         if self.stride is not None and self.stride < 1:

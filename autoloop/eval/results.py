@@ -103,10 +103,12 @@ class RunResult:
     stride: int | None
     sequences: list[SequenceResult] = dataclasses.field(default_factory=list)
     config: dict = dataclasses.field(default_factory=dict)
+    #: the baseline run instead of the network (autoloop.eval.baselines), or None
+    baseline: str | None = None
 
     @property
     def random_weights(self) -> bool:
-        return self.weights is None and not self.oracle
+        return self.weights is None and not self.oracle and self.baseline is None
 
     @property
     def in_paper(self) -> bool:
@@ -142,7 +144,7 @@ class RunResult:
             d.update(median_ate=s.median_ate, fps=s.fps)
             seqs.append(d)
         return {"dataset": self.dataset, "weights": self.weights, "random_weights": self.random_weights,
-                "oracle": self.oracle, "trials": self.trials, "seed": self.seed, "stride": self.stride,
+                "oracle": self.oracle, "baseline": self.baseline, "trials": self.trials, "seed": self.seed, "stride": self.stride,
                 "averages": self.averages(), "fps": self.fps(), "sequences": seqs, "config": self.config,
                 "metric": "evo APE translation part, Sim(3) Umeyama alignment (align=True, correct_scale=True), "
                           "RMSE in metres; median over trials; averages = mean of per-sequence medians"}
@@ -176,7 +178,7 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
     avg_names = list(run.averages())
     header = ["Method"] + columns + avg_names + ["FPS"]
     lines = [f"## {title}", ""]
-    label = "this run (oracle update)" if run.oracle else (
+    label = "this run (oracle update)" if run.oracle else f"this run (baseline: {run.baseline})" if run.baseline else (
         "this run (RANDOM WEIGHTS: numbers meaningless)" if run.random_weights else f"this run ({run.weights})")
     lines.append(f"Median of {run.trials} trial(s) per sequence, ATE in metres after Sim(3) alignment "
                  f"(evo `-as`); averages are means of the per-sequence medians"

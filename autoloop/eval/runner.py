@@ -99,6 +99,23 @@ def _build_oracle(seq, indices: list[int], max_diff: float):
     return oracle_for_sequence(seq, indices, max_diff)
 
 
+def _run_baseline(config: EvalConfig, vo_cfg, seq, indices, max_diff: float, traj_path: Path):
+    """The trajectory of ``config.baseline`` over the frames ``indices`` (no network, no timing)."""
+    from autoloop.eval.baselines import constant_velocity
+    from autoloop.eval.oracle import _nearest_rows
+    from autoloop.inference.trajectory import Trajectory
+
+    frames = seq.frames(1)
+    stamps = np.array([frames[i][0] for i in indices], dtype=np.float64)
+    gt_stamps, gt_pose = seq.ground_truth()
+    names = [frames[i][1].stem for i in indices]
+    start = _nearest_rows(stamps[: vo_cfg.init_frames], np.asarray(gt_stamps, dtype=np.float64),
+                          gt_pose.data.detach().cpu().double().numpy(), max_diff, names)
+    rows = constant_velocity(stamps, start, len(indices))
+    Trajectory.from_rows(stamps, rows).to_tum(traj_path)
+    return len(indices), 0.0
+
+
 def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle, traj_path: Path):
     import torch
 
@@ -152,7 +169,7 @@ def _fingerprint(config: EvalConfig, vo_cfg, ds_config, name: str, frames: int) 
     if config.weights is not None:
         stat = Path(config.weights).stat()
         weights = [str(Path(config.weights).resolve()), stat.st_size, int(stat.st_mtime)]
-    key = {"weights": weights, "oracle": config.oracle, "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config),
+    key = {"weights": weights, "oracle": config.oracle, "baseline": config.baseline, "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config),
            "sequence": name, "frames": frames, "root": str(Path(config.root).resolve())}
     return hashlib.sha1(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -199,6 +216,8 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
         try:
             if config.resume and traj_path.is_file():  # trajectory written, record lost: rescore only
                 trial.frames = len(indices)
+            elif config.baseline is not None:
+                trial.frames, trial.vo_seconds = _run_baseline(config, vo_cfg, seq, indices, max_diff, traj_path)
             else:
                 trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, seed, oracle,
                                                             traj_path)
@@ -238,7 +257,7 @@ def main(config: EvalConfig) -> RunResult:
     """Run the evaluation described by ``config``; returns the results (also written to ``config.out``)."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    if config.weights is None and not config.oracle:
+    if config.weights is None and not config.oracle and config.baseline is None:
         _log(RANDOM_WEIGHTS_WARNING)
     ds, ds_config = load_dataset(config)
     vo_cfg = _vo_config(config)
@@ -252,9 +271,10 @@ def main(config: EvalConfig) -> RunResult:
 
     atomic_write_text(out / "config.yaml", yaml.safe_dump(
         {"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)}, sort_keys=False))
-    net = None if config.oracle else build_network(config)  # the oracle needs no network features
+    # the oracle needs no network features, a baseline no network at all
+    net = None if config.oracle or config.baseline else build_network(config)
     run = RunResult(dataset=config.dataset, weights=str(config.weights) if config.weights else None,
-                    oracle=config.oracle, trials=config.trials, seed=config.seed, stride=ds_config.stride,
+                    oracle=config.oracle, baseline=config.baseline, trials=config.trials, seed=config.seed, stride=ds_config.stride,
                     config={"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)})
     for name in names:
         run.sequences.append(_evaluate_sequence(config, ds, ds_config, name, net, vo_cfg, out))
