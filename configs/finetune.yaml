@@ -68,7 +68,9 @@ optimizer:
 loss:
   flow_weight: 0.1     # DPVO
   pose_weight: 10.0    # DPVO
-  loop_delta: 1.0      # Huber threshold of the loop loss
+  loop_delta: 1.0      # Huber threshold of the loop loss (this project's choice; the paper gives none)
+  loop_iterations: final  # final: the loop loss on the last iteration (the paper's reading); all: summed over
+                          #   iterations >= 2 as DPVO weights its pose loss (an ablation; see README, diagnostics)
 
 checkpoint:
   every: 500           # steps between checkpoints (and one after the last step)

@@ -106,8 +106,12 @@ class LossConfig:
     flow_weight: float = 0.1
     #: DPVO's 10
     pose_weight: float = 10.0
-    #: Huber threshold of the loop loss (autoloop.losses.loop)
+    #: Huber threshold of the loop loss (autoloop.losses.loop); the paper gives none
     loop_delta: float = 1.0
+    #: where the loop loss is taken: "final" (the last iteration, where every loop frame
+    #: exists; the paper's reading) or "all" (summed over iterations >= 2 like DPVO's pose
+    #: loss, each over the pairs present in that iteration)
+    loop_iterations: Literal["final", "all"] = "final"
 
     def __post_init__(self) -> None:
         for name in ("flow_weight", "pose_weight"):

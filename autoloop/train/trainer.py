@@ -202,7 +202,7 @@ class Trainer:
                 targets = None if structure_only else _loop_targets(clip, self.device)
                 terms = total_loss(outputs, targets, loop_weight=0.0 if structure_only else w_loop,
                                    flow_weight=cfg.loss.flow_weight, pose_weight=cfg.loss.pose_weight,
-                                   delta=cfg.loss.loop_delta)
+                                   delta=cfg.loss.loop_delta, loop_iterations=cfg.loss.loop_iterations)
                 # the backward always runs, so every rank takes part in DDP's gradient reduction;
                 # not pre-scaled by 1/accumulation: the update operator's gradient clip (±0.01
                 # on its activations' gradients, DPVO's) is not linear in the loss scale, so

@@ -177,3 +177,51 @@ def test_hand_made_pose_error_closed_form():
     terms = total_loss([out], None, loop_weight=0.0)
     assert terms.pose.item() == pytest.approx(expected, rel=1e-9)
     assert terms.total.item() == pytest.approx(10.0 * expected, rel=1e-9)
+
+
+def test_loop_over_all_iterations_sums_the_pairs_present_in_each():
+    """``loop_iterations="all"``: the sum over iterations >= 2 (DPVO's pose-loss weighting) of the
+    loop loss of the pairs whose frames that iteration holds; a growing clip (3, 4, 5, 5, 5
+    frames) holds pair (3, 1) from iteration 1 on and (0, 4) from iteration 2 on. The default
+    ("final") is the last iteration's alone; gradients reach every iteration >= 2."""
+    from autoloop.losses.loop import clip_loop_loss
+
+    rng = np.random.default_rng(5)
+    outputs, targets, ref = _clip(rng, n=5, iterations=5)
+    sizes = [3, 4, 5, 5, 5]
+    grown = [IterationOutput(valid=o.valid, coords=o.coords, coords_gt=o.coords_gt,
+                             poses=SE3(o.poses.data[:, :n].detach().requires_grad_(True)),
+                             poses_gt=SE3(o.poses_gt.data[:, :n]), edges_ii=o.edges_ii, edges_jj=o.edges_jj,
+                             iteration=o.iteration) for o, n in zip(outputs, sizes)]
+    final = total_loss(grown, targets, loop_weight=1.0)
+    every = total_loss(grown, targets, loop_weight=1.0, loop_iterations="all")
+    assert final.loop.item() == pytest.approx(ref["loop"], rel=1e-9)
+    expected = 0.0
+    for out, n in zip(grown[2:], sizes[2:]):
+        keep = (targets.pairs < n).all(dim=1)
+        assert bool(keep.all())  # from iteration 2 on both pairs are present here
+        expected += clip_loop_loss(out.poses, out.poses_gt, targets.pairs[keep], targets.gt_rel[keep],
+                                   targets.clip_scale).item()
+    assert every.loop.item() == pytest.approx(expected, rel=1e-12)
+    assert every.loop.item() > final.loop.item()
+    grads = torch.autograd.grad(every.loop, [o.poses.data for o in grown], allow_unused=True)
+    assert grads[0] is None and grads[1] is None and all(g is not None and g.abs().sum() > 0 for g in grads[2:])
+    with pytest.raises(ValueError, match="loop_iterations"):
+        total_loss(grown, targets, loop_iterations="last")
+
+
+def test_loop_over_all_iterations_skips_pairs_not_yet_present():
+    rng = np.random.default_rng(6)
+    outputs, targets, _ = _clip(rng, n=5, iterations=4)
+    sizes = [3, 3, 4, 5]  # iteration 2 holds 4 frames: only pair (3, 1)
+    grown = [IterationOutput(valid=o.valid, coords=o.coords, coords_gt=o.coords_gt,
+                             poses=SE3(o.poses.data[:, :n]), poses_gt=SE3(o.poses_gt.data[:, :n]),
+                             edges_ii=o.edges_ii, edges_jj=o.edges_jj, iteration=o.iteration)
+             for o, n in zip(outputs, sizes)]
+    from autoloop.losses.loop import clip_loop_loss
+
+    every = total_loss(grown, targets, loop_iterations="all").loop.item()
+    at2 = clip_loop_loss(grown[2].poses, grown[2].poses_gt, targets.pairs[1:], targets.gt_rel[1:],
+                         targets.clip_scale).item()
+    at3 = clip_loop_loss(grown[3].poses, grown[3].poses_gt, targets.pairs, targets.gt_rel, targets.clip_scale).item()
+    assert every == pytest.approx(at2 + at3, rel=1e-12)

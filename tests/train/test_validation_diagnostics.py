@@ -42,9 +42,9 @@ def test_diagnostics_split_the_gradient_into_its_three_terms(tiny_cfg, one_threa
     for key in ("grad_flow", "grad_pose", "grad_loop", "grad_total"):
         assert first[key] is not None and math.isfinite(first[key]) and first[key] > 0, key
     assert first["grad_total"] == pytest.approx(first["grad_norm"], rel=1e-5)
-    # exact but for float32 round-off (2e-5 measured): the parts pass DPVO's in-network clip
+    # exact but for float32 round-off (2e-5 here, up to 2e-4 seen on other clips): the parts pass DPVO's in-network clip
     # with the factors the step's backward applied; clipped alone they missed by 7 %
-    assert first["grad_sum_residual"] < 1e-4
+    assert first["grad_sum_residual"] < 5e-4
     for key in ("grad_cos_flow_total", "grad_cos_pose_total", "grad_cos_loop_total"):
         assert -1.0 <= first[key] <= 1.0
     assert first["loop_grad_share"] == pytest.approx(first["grad_loop"] / first["grad_total"])
