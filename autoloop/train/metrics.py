@@ -34,6 +34,8 @@ RECORD_KEYS = (
     # per-term gradient diagnostics (autoloop.train.diagnostics), null except every diagnostics.every steps
     "grad_flow", "grad_pose", "grad_loop", "grad_total", "grad_cos_flow_total", "grad_cos_pose_total",
     "grad_cos_loop_total", "loop_grad_share", "grad_sum_residual",
+    # the validation after this step (validation.every; the weights after step + 1 steps), else null
+    "val_ate_mean", "val_ate_relative_mean",
     "step_time",
 )
 

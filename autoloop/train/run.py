@@ -151,13 +151,16 @@ def _run(cfg: TrainConfig, world: World, resume: bool, training_set: Any,
     try:
         while trainer.step < cfg.steps:
             record = trainer.train_step(trainer.draw_clips())
+            if validations.due(trainer.step):  # before the record is written: its val_* keys
+                validation = validations.run(trainer.step, trainer.weights())
+                record.update(val_ate_mean=validation.get("ate_mean"),
+                              val_ate_relative_mean=validation.get("ate_relative_mean"))
+                log.message(describe_validation(validation))
             log.write(record)
             last_record = record
             if record["skipped"]:
                 log.message(f"step {record['step']}: non-finite loss or gradient, step skipped "
                             f"({trainer.skipped_total} so far)")
-            if validations.due(trainer.step):
-                log.message(describe_validation(validations.run(trainer.step, trainer.weights())))
             stopped_early = trainer.step < cfg.steps and _out_of_time(world, started, time_limit_minutes)
             if world.is_main and (trainer.step % cfg.checkpoint.every == 0 or trainer.step == cfg.steps
                                   or stopped_early):

@@ -279,6 +279,8 @@ class Trainer:
             "critic_loss": diagnostics.get("critic_loss"),
             "q_value": diagnostics.get("q_value"),
             **{key: diagnosed.get(key) for key in DIAGNOSTIC_KEYS},
+            "val_ate_mean": None,  # filled by the run loop after a validation
+            "val_ate_relative_mean": None,
             "step_time": time.perf_counter() - t0,
         }
 

@@ -71,7 +71,7 @@ def heldout_scene(tmp_path_factory):
     from autoloop.data.synthetic import SyntheticConfig, generate
 
     root = tmp_path_factory.mktemp("heldout")
-    generate(root / "street_loop_h", SyntheticConfig(frames=40, width=160, height=120, seed=777, world="street",
+    generate(root / "street_loop_h", SyntheticConfig(frames=24, width=160, height=120, seed=777, world="street",
                                                      path="loop"))
     return root
 
@@ -98,6 +98,8 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
         assert r["ate_mean"] is not None and math.isfinite(r["ate_mean"]) and r["failed"] == 0
         assert r["ate_relative_mean"] > 0 and r["seconds"] > 0
         assert (cfg.out / "validation" / f"step_{r['step']:07d}" / "results.json").is_file()
+    steps = [json.loads(line) for line in (cfg.out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["val_ate_mean"] for r in steps] == [None, records[0]["ate_mean"], records[1]["ate_mean"]]
     best = min(records, key=lambda r: r["score"])
     assert summary["best_validation"]["step"] == best["step"]
     state = torch.load(cfg.out / "best.pth", map_location="cpu", weights_only=True)
@@ -109,7 +111,8 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
     main(plain)
     steps = [json.loads(line) for line in (cfg.out / "metrics.jsonl").read_text().splitlines()]
     again = [json.loads(line) for line in (plain.out / "metrics.jsonl").read_text().splitlines()]
-    strip = lambda r: {k: v for k, v in r.items() if k != "step_time"}  # noqa: E731
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("step_time", "val_ate_mean",  # noqa: E731
+                                                                 "val_ate_relative_mean")}
     assert [strip(r) for r in steps] == [strip(r) for r in again]
 
 
