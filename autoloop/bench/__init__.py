@@ -7,6 +7,8 @@
 | vo           | autoloop.bench.vo             | streaming VO frames/s, stage breakdown, FLOPs/frame |
 | loops        | autoloop.loops.bench          | loop database vs SIFT-extraction-only time         |
 | synthetic    | autoloop.data.synthetic.bench | renderer frames per second                         |
+| parity       | autoloop.bench.parity         | every kernel on CUDA against the CPU kernel (values, gradients) |
+| vo-precision | autoloop.bench.vo_precision   | VO in fp32 and fp16 on a device: FPS of each, trajectory difference |
 """
 
 BENCHMARKS = {
@@ -15,4 +17,6 @@ BENCHMARKS = {
     "vo": "autoloop.bench.vo",
     "loops": "autoloop.loops.bench",
     "synthetic": "autoloop.data.synthetic.bench",
+    "parity": "autoloop.bench.parity",
+    "vo-precision": "autoloop.bench.vo_precision",
 }

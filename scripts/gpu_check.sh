@@ -1,0 +1,195 @@
+#!/usr/bin/env bash
+# One prepared check of the CUDA path, for a GPU machine that has its own CUDA PyTorch and nvcc
+# but no network.  Usage:
+#
+#   bash scripts/gpu_check.sh OUT_DIR          # on the GPU machine (about 6-8 min on one H100)
+#   bash scripts/gpu_check.sh --dry OUT_DIR    # on a CPU machine: the GPU stages are skipped
+#
+# It uses the machine's python3 (PYTHON=... to choose) and its torch. Python packages the
+# machine lacks travel as wheels in .whl/ (kornia, kornia_rs and evo with its needs, for the
+# GPU image of this workplace); download them beforehand on a machine with pip, for the GPU
+# machine's Python (README, "GPU check"):
+#   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+#       --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl kornia==V kornia_rs==V evo==V ...
+#
+# Stages (each timed, each with its own log OUT_DIR/<stage>.log; a failing stage does not stop
+# the later ones): deps, build (CUDA half for the visible architecture), backend, pytest-cuda
+# (ops, model, inference), pytest-train (trainer tests), parity (every kernel CUDA vs CPU),
+# vo-precision (480x640 VO in fp32 and fp16), finetune-cuda (30-step tiny run), torchrun-nccl
+# (the same under torchrun --nproc_per_node 1, NCCL). OUT_DIR/report.md gathers them.
+# Exit status: 0 when every stage that ran passed, 1 otherwise, 2 usage.
+
+set -uo pipefail
+DRY=0
+if [ "${1:-}" = "--dry" ]; then DRY=1; shift; fi
+if [ $# -ne 1 ]; then
+    echo "usage: bash scripts/gpu_check.sh [--dry] OUT_DIR" >&2
+    exit 2
+fi
+REPO="$(cd "$(dirname "$0")/.." && pwd)"
+OUT="$(mkdir -p "$1" && cd "$1" && pwd)"
+PY="${PYTHON:-python3}"
+cd "$REPO"
+export PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1 OMP_WAIT_POLICY=PASSIVE
+STAGES="$OUT/stages.tsv"
+: > "$STAGES"
+WORK="$OUT/work"
+mkdir -p "$WORK"
+
+# stage NAME GPU_ONLY TIMEOUT_S COMMAND...: run, time and record one stage
+stage() {
+    local name=$1 gpu_only=$2 limit=$3
+    shift 3
+    if [ "$DRY" = 1 ] && [ "$gpu_only" = 1 ]; then
+        printf '%s\tskipped (dry)\t0\n' "$name" >> "$STAGES"
+        echo "[gpu-check] $name: skipped (dry run)"
+        return 0
+    fi
+    echo "[gpu-check] $name ..."
+    local start end rc
+    start=$(date +%s.%N)
+    if declare -F "$1" > /dev/null; then  # a function of this script: timeout runs programs only
+        timeout "$limit" bash -c "$*" > "$OUT/$name.log" 2>&1
+    else
+        timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
+    fi
+    rc=$?
+    end=$(date +%s.%N)
+    local status="passed"
+    [ "$rc" -eq 124 ] && status="timed out (${limit} s)"
+    [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && status="FAILED (exit $rc)"
+    printf '%s\t%s\t%s\n' "$name" "$status" "$(awk "BEGIN { printf \"%.1f\", $end - $start }")" >> "$STAGES"
+    echo "[gpu-check] $name: $status"
+}
+
+deps() {
+    if compgen -G ".whl/*.whl" > /dev/null; then
+        "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+            --target /tmp/autoloop-site .whl/*.whl || return 1
+    fi
+    "$PY" - <<'EOF'
+import importlib, sys
+missing = []
+for name in ("torch", "numpy", "scipy", "cv2", "kornia", "evo", "yaml", "tqdm", "tensorboard", "matplotlib", "pytest"):
+    try:
+        module = importlib.import_module(name)
+        print(f"{name} {getattr(module, '__version__', '')}")
+    except Exception as err:  # noqa: BLE001
+        missing.append(f"{name} ({type(err).__name__}: {err})")
+import torch
+print("cuda available:", torch.cuda.is_available(), torch.version.cuda,
+      torch.cuda.get_device_name(0) if torch.cuda.is_available() else "")
+if missing:
+    sys.exit("missing: " + ", ".join(missing) + " (bring them as wheels in .whl/, see the script's header)")
+EOF
+}
+[ -d /tmp/autoloop-site ] || mkdir -p /tmp/autoloop-site
+export PYTHONPATH="$PYTHONPATH:/tmp/autoloop-site"
+
+build() {
+    local arch
+    arch=$("$PY" -c "import torch; print('%d.%d' % torch.cuda.get_device_capability())") || return 1
+    echo "TORCH_CUDA_ARCH_LIST=$arch"
+    AUTOLOOP_FORCE_CUDA=1 TORCH_CUDA_ARCH_LIST="$arch" MAX_JOBS="$(nproc)" "$PY" setup.py build_ext --inplace
+}
+
+backend() {
+    "$PY" -c "
+import json, sys, autoloop
+info = autoloop.backend_info()
+print(json.dumps(info, indent=2, default=str))
+sys.exit(0 if $DRY or info.get('cuda_kernels') else 'the CUDA half of autoloop._C did not load')"
+}
+
+training_data() {  # two small generated scenes with revisits and their loop database
+    [ -f "$WORK/loops.db" ] && return 0
+    "$PY" - "$WORK" <<'EOF'
+import sys
+from pathlib import Path
+from autoloop.config import load_config
+from autoloop.data.synthetic import SyntheticConfig, generate
+from autoloop.loops.build import main
+from autoloop.loops.config import LoopConfig
+work = Path(sys.argv[1])
+for k, (world, path) in enumerate([("room", "loop"), ("street", "back_and_forth")]):
+    generate(work / "data" / f"s{k}", SyntheticConfig(frames=100, width=160, height=120, seed=20 + k, world=world,
+                                                      path=path, laps=2))
+cfg = load_config(LoopConfig, "configs/loops.yaml", ["retrieval.min_frame_gap=20", "descriptor.codebook_frames=16"])
+main(cfg, work / "data", work / "loops.db", workers=4, report=False, progress=False)
+EOF
+}
+
+finetune_cuda() {
+    training_data || return 1
+    rm -rf "$WORK/finetune"
+    "$PY" scripts/finetune.py --config configs/finetune_tiny.yaml --data-root "$WORK/data" --loops "$WORK/loops.db" \
+        --out "$WORK/finetune" --steps 30 --set model.device=cuda --set diagnostics.every=10 --no-progress
+}
+
+torchrun_nccl() {
+    training_data || return 1
+    rm -rf "$WORK/torchrun"
+    "$PY" -m torch.distributed.run --standalone --nproc_per_node 1 scripts/finetune.py \
+        --config configs/finetune_tiny.yaml --data-root "$WORK/data" --loops "$WORK/loops.db" \
+        --out "$WORK/torchrun" --steps 30 --set model.device=auto --no-progress
+}
+
+export DRY REPO OUT PY WORK
+export -f deps build backend training_data finetune_cuda torchrun_nccl
+if [ "$DRY" = 1 ]; then
+    PARITY_DEVICE=cpu
+else
+    PARITY_DEVICE=cuda
+fi
+
+stage deps 0 120 deps
+stage build 1 300 build
+stage backend 0 60 backend
+stage pytest-cuda 1 240 "$PY" -m pytest --device cuda tests/ops tests/model tests/inference -q -p no:cacheprovider
+stage pytest-train 1 180 "$PY" -m pytest tests/train/test_step.py tests/train/test_validation_diagnostics.py -q \
+    -p no:cacheprovider -k "overfitting or diagnostics"
+stage parity 0 120 bash -c "'$PY' scripts/bench.py parity --device $PARITY_DEVICE > '$OUT/parity.json' && \
+    '$PY' -c \"import json,sys; sys.exit(0 if json.load(open('$OUT/parity.json'))['ok'] else 'parity above tolerance')\""
+stage vo-precision 1 240 bash -c "'$PY' scripts/bench.py vo-precision --device cuda --frames 60 > '$OUT/vo_precision.json'"
+stage finetune-cuda 1 240 finetune_cuda
+stage torchrun-nccl 1 180 torchrun_nccl
+
+"$PY" - "$OUT" "$DRY" <<'EOF'
+import json, sys
+from pathlib import Path
+out, dry = Path(sys.argv[1]), sys.argv[2] == "1"
+rows = [line.split("\t") for line in (out / "stages.tsv").read_text().splitlines() if line.strip()]
+lines = ["# GPU check" + (" (dry run: GPU stages skipped)" if dry else ""), "",
+         "| stage | status | seconds |", "|---|---|---|"]
+lines += [f"| {name} | {status} | {seconds} |" for name, status, seconds in rows]
+lines.append(f"| total | | {sum(float(r[2]) for r in rows):.1f} |")
+def load(name):
+    try:
+        return json.loads((out / name).read_text())
+    except (OSError, ValueError):
+        return None
+parity = load("parity.json")
+if parity:
+    lines += ["", f"## Kernel parity ({parity['device']} against cpu, tolerance {parity['tolerance_rel']:g} relative)", "",
+              "| op | worst relative difference (outputs, gradients) | ok |", "|---|---|---|"]
+    lines += [f"| {op} | {entry['worst_rel']:.2e} | {entry['ok']} |" for op, entry in parity["ops"].items()]
+vo = load("vo_precision.json")
+if vo:
+    keys = [k for k in vo if isinstance(vo[k], dict) and "fps" in vo[k]]
+    lines += ["", f"## VO at {vo['size'][0]}x{vo['size'][1]}, {vo['frames']} frames, {vo['weights']}", ""]
+    for key in keys:
+        lines.append(f"- {key}: {vo[key]['fps']:.1f} frames/s (ATE against the truth: {vo[key]['ate_vs_truth']})")
+    lines.append(f"- speed-up {vo['speedup']:.2f}x; second vs first: ATE {vo['ate_second_vs_first']}, "
+                 f"largest position difference {vo['max_position_difference']:.3g}")
+for run in ("finetune", "torchrun"):
+    metrics = out / "work" / run / "metrics.jsonl"
+    if metrics.is_file():
+        records = [json.loads(l) for l in metrics.read_text().splitlines() if l.strip()]
+        times = sorted(r["step_time"] for r in records)
+        lines.append(f"- {run}: {len(records)} steps, median step {times[len(times) // 2]:.3f} s, "
+                     f"last loss {records[-1]['loss']:.4g}, skipped {records[-1]['skipped_total']}")
+(out / "report.md").write_text("\n".join(lines) + "\n")
+print("\n".join(lines))
+EOF
+if grep -qP '\t(FAILED|timed out)' "$STAGES"; then exit 1; fi
+exit 0
