@@ -63,7 +63,7 @@ stage() {
 }
 
 deps() {
-    if compgen -G ".whl/*.whl" > /dev/null; then
+    if [ "$DRY" = 0 ] && compgen -G ".whl/*.whl" > /dev/null; then  # wheels for the GPU machine's Python
         "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
             --target /tmp/autoloop-site .whl/*.whl || return 1
     fi
