@@ -126,11 +126,21 @@ class RunResult:
         if not self.in_paper:
             values = [s.median_ate for s in self.sequences]
             return {"average": float(sum(values) / len(values)) if values and None not in values else None}
-        out: dict[str, float | None] = {}
+        return {name: (mean if k == n else None) for name, (mean, k, n) in self.average_coverage().items()}
+
+    def average_coverage(self) -> dict[str, tuple[float | None, int, int]]:
+        """Per paper average column: ``(mean over the scored members, k scored, n in the paper)``.
+
+        The paper's Avg columns stand for all their sequences: a run missing one (EuRoC without
+        V203 moves the average by about the AutoLoop-vs-DPVO gap) gets no value in
+        :meth:`averages`, and the table shows the partial mean marked ``k/n sequences``.
+        """
+        bench = benchmark_for(self.dataset)
+        out: dict[str, tuple[float | None, int, int]] = {}
         for name, prefix in bench.averages:
-            members = [s for s in self.sequences if s.column and (prefix is None or s.column.startswith(prefix))]
-            values = [s.median_ate for s in members]
-            out[name] = float(sum(values) / len(values)) if values and None not in values else None
+            expected = [c for c in bench.columns if prefix is None or c.startswith(prefix)]
+            scored = [s.median_ate for s in self.sequences if s.column in expected and s.median_ate is not None]
+            out[name] = (float(sum(scored) / len(scored)) if scored else None, len(scored), len(expected))
         return out
 
     def fps(self) -> float | None:
@@ -144,8 +154,13 @@ class RunResult:
             d.update(median_ate=s.median_ate, fps=s.fps)
             seqs.append(d)
         return {"dataset": self.dataset, "weights": self.weights, "random_weights": self.random_weights,
-                "oracle": self.oracle, "baseline": self.baseline, "trials": self.trials, "seed": self.seed, "stride": self.stride,
-                "averages": self.averages(), "fps": self.fps(), "sequences": seqs, "config": self.config,
+                "oracle": self.oracle, "baseline": self.baseline, "trials": self.trials, "seed": self.seed,
+                "stride": self.stride,
+                "averages": self.averages(),
+                "partial_averages": {name: {"mean": mean, "sequences": k, "of": n}
+                                     for name, (mean, k, n) in (self.average_coverage().items() if self.in_paper else [])
+                                     if k < n},
+                "fps": self.fps(), "sequences": seqs, "config": self.config,
                 "metric": "evo APE translation part, Sim(3) Umeyama alignment (align=True, correct_scale=True), "
                           "RMSE in metres; median over trials; averages = mean of per-sequence medians"}
 
@@ -205,7 +220,13 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
         else:
             cells.append(_fmt_ours(seq.median_ate))
     averages = run.averages()
-    cells += [_fmt_ours(averages[name]) for name in avg_names]
+    coverage = run.average_coverage() if run.in_paper else {}
+    for name in avg_names:
+        mean, k, n = coverage.get(name, (averages[name], 1, 1))
+        if averages[name] is not None or mean is None:
+            cells.append(_fmt_ours(averages[name]))
+        else:  # never a partial mean in the paper's column unmarked
+            cells.append(f"_{_fmt_ours(mean)} ({k}/{n} sequences)_")
     cells.append(_fmt(run.fps(), 1))
     lines.append("| " + " | ".join(cells) + " |")
     if footnotes:

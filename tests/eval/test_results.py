@@ -62,7 +62,11 @@ def test_median_average_and_table_layout():
     run = RunResult(dataset="euroc", weights="dpvo.pth", oracle=False, trials=3, seed=1234, stride=2)
     run.sequences = [_seq("euroc", "MH_01_easy", [0.3, 0.1, 0.2]), _seq("euroc", "V1_01_easy", [0.05, 0.07, 0.04])]
     assert run.sequences[0].median_ate == pytest.approx(0.2)
-    assert run.averages() == {"average": pytest.approx((0.2 + 0.05) / 2)}
+    # two of the paper's eleven EuRoC sequences: no value for the paper's Avg column, the
+    # partial mean only marked with its coverage
+    assert run.averages() == {"average": None}
+    (mean, k, n), = run.average_coverage().values()
+    assert mean == pytest.approx((0.2 + 0.05) / 2) and (k, n) == (2, 11)
     text = markdown_table(run)
     lines = [ln for ln in text.splitlines() if ln.startswith("|")]
     header = [c.strip() for c in lines[0].strip("|").split("|")]
@@ -72,8 +76,25 @@ def test_median_average_and_table_layout():
     assert rows["DPVO (paper)"][1] == "0.087" and rows["AutoLoop (paper)"][12] == "0.097"
     ours = rows["**this run (dpvo.pth)**"]
     assert ours[1] == "0.200" and ours[6] == "0.050" and ours[2] == "-"
-    assert ours[12] == "0.125" and ours[13] == "2.0"
+    assert ours[12] == "_0.125 (2/11 sequences)_" and ours[13] == "2.0"
     assert "RANDOM" not in text
+
+
+def test_complete_paper_average_is_unmarked_and_partial_ones_are_in_the_json(tmp_path):
+    import numpy as np
+
+    from autoloop.data.benchmarks import DATASETS
+
+    run = RunResult(dataset="tum", weights="dpvo.pth", oracle=False, trials=1, seed=1234, stride=1)
+    names = DATASETS["tum"].config_class().sequences
+    run.sequences = [_seq("tum", name, [0.01 * (k + 1)]) for k, name in enumerate(names)]
+    assert len(run.sequences) == len(BENCHMARKS["tum"].columns)
+    assert run.averages()["average"] == pytest.approx(np.mean([0.01 * (k + 1) for k in range(len(names))]))
+    assert "sequences)_" not in markdown_table(run)
+    run.sequences = run.sequences[:-1]
+    data = json.loads(write_results(run, tmp_path)["json"].read_text())
+    assert data["averages"] == {"average": None}
+    assert data["partial_averages"]["average"]["sequences"] == len(names) - 1
 
 
 def test_failed_sequence_is_marked_with_reason_and_blocks_the_average(tmp_path):
