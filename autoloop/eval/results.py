@@ -105,6 +105,9 @@ class RunResult:
     config: dict = dataclasses.field(default_factory=dict)
     #: the baseline run instead of the network (autoloop.eval.baselines), or None
     baseline: str | None = None
+    #: where the VO ran and the dtype it computed in (part of every trial's fingerprint)
+    device: str = "cpu"
+    precision: str = "float32"
 
     @property
     def random_weights(self) -> bool:
@@ -154,7 +157,8 @@ class RunResult:
             d.update(median_ate=s.median_ate, fps=s.fps)
             seqs.append(d)
         return {"dataset": self.dataset, "weights": self.weights, "random_weights": self.random_weights,
-                "oracle": self.oracle, "baseline": self.baseline, "trials": self.trials, "seed": self.seed,
+                "oracle": self.oracle, "baseline": self.baseline, "device": self.device,
+                "precision": self.precision, "trials": self.trials, "seed": self.seed,
                 "stride": self.stride,
                 "averages": self.averages(),
                 "partial_averages": {name: {"mean": mean, "sequences": k, "of": n}
@@ -198,7 +202,8 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
     lines.append(f"Median of {run.trials} trial(s) per sequence, ATE in metres after Sim(3) alignment "
                  f"(evo `-as`); averages are means of the per-sequence medians"
                  + (" of the paper's sequences" if run.in_paper and extra else "")
-                 + "; `-` = not run / not reported; this run's FPS = frames / VO seconds on this machine.")
+                 + f"; `-` = not run / not reported; this run's FPS = frames / VO seconds on this machine "
+                 f"(device {run.device}, VO precision {run.precision}).")
     lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method, row in published.items():
         cells = [f"{method} (paper)"]

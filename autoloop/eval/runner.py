@@ -40,7 +40,8 @@ from autoloop.eval.published import paper_column
 from autoloop.eval.results import RunResult, SequenceResult, TrialResult, markdown_table, write_results
 from autoloop.utils.io import atomic_write_text
 
-__all__ = ["main", "load_dataset", "build_network", "sequence_folder_name", "RANDOM_WEIGHTS_WARNING"]
+__all__ = ["main", "load_dataset", "build_network", "compute_precision", "sequence_folder_name",
+           "RANDOM_WEIGHTS_WARNING"]
 
 
 RANDOM_WEIGHTS_WARNING = (
@@ -169,9 +170,18 @@ def _fingerprint(config: EvalConfig, vo_cfg, ds_config, name: str, frames: int) 
     if config.weights is not None:
         stat = Path(config.weights).stat()
         weights = [str(Path(config.weights).resolve()), stat.st_size, int(stat.st_mtime)]
-    key = {"weights": weights, "oracle": config.oracle, "baseline": config.baseline, "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config),
+    # the device and the resolved precision too: a CPU fp32 and a CUDA fp16 trial never share a median
+    key = {"weights": weights, "oracle": config.oracle, "baseline": config.baseline, "vo": to_dict(vo_cfg),
+           "device": str(config.device), "precision": compute_precision(config, vo_cfg), "dataset": to_dict(ds_config),
            "sequence": name, "frames": frames, "root": str(Path(config.root).resolve())}
     return hashlib.sha1(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def compute_precision(config: EvalConfig, vo_cfg) -> str:
+    """The dtype the VO computes in on ``config.device`` (``VOConfig.precision`` resolved), e.g. "float32"."""
+    from autoloop.inference.config import resolve_precision
+
+    return str(resolve_precision(vo_cfg.precision, config.device)).replace("torch.", "")
 
 
 def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
@@ -274,7 +284,8 @@ def main(config: EvalConfig) -> RunResult:
     # the oracle needs no network features, a baseline no network at all
     net = None if config.oracle or config.baseline else build_network(config)
     run = RunResult(dataset=config.dataset, weights=str(config.weights) if config.weights else None,
-                    oracle=config.oracle, baseline=config.baseline, trials=config.trials, seed=config.seed, stride=ds_config.stride,
+                    oracle=config.oracle, baseline=config.baseline, device=str(config.device),
+                    precision=compute_precision(config, vo_cfg), trials=config.trials, seed=config.seed, stride=ds_config.stride,
                     config={"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)})
     for name in names:
         run.sequences.append(_evaluate_sequence(config, ds, ds_config, name, net, vo_cfg, out))

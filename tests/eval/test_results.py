@@ -127,3 +127,27 @@ def test_sequences_outside_the_paper_get_their_own_table():
     assert run.averages() == {"average": pytest.approx(0.00135)}
     assert "7.00e-04" in text
     assert csv_text(run).count("\n") == 1 + 2 * 2 + 1
+
+
+def test_fingerprints_differ_by_device_and_precision(tmp_path):
+    """A trial's fingerprint (what decides whether a rerun resumes it) holds the device and the
+    resolved VO precision, so CPU fp32 and CUDA fp16 trials never end up in one median."""
+    import dataclasses
+
+    from autoloop.config import load_config
+    from autoloop.eval import EvalConfig
+    from autoloop.eval.runner import _fingerprint, compute_precision
+    from autoloop.inference import VOConfig
+
+    base = EvalConfig(dataset="tartanair", root=tmp_path)
+    vo32 = load_config(VOConfig, "configs/vo/default.yaml", ["precision=fp32"])
+    vo16 = dataclasses.replace(vo32, precision="fp16")
+    fp = lambda cfg, vo: _fingerprint(cfg, vo, {"stride": 1}, "seq", 10)  # noqa: E731
+    assert compute_precision(base, vo32) == "float32"
+    assert compute_precision(dataclasses.replace(base, device="cuda"), vo16) == "float16"
+    assert fp(base, vo32) == fp(base, vo32)
+    assert fp(base, vo32) != fp(dataclasses.replace(base, device="cuda"), vo32)
+    assert fp(dataclasses.replace(base, device="cuda"), vo32) != fp(dataclasses.replace(base, device="cuda"), vo16)
+    run = RunResult(dataset="kitti", weights="w.pth", oracle=False, trials=1, seed=1234, stride=2, device="cuda",
+                    precision="float16")
+    assert "device cuda, VO precision float16" in markdown_table(run)
