@@ -117,10 +117,15 @@ def _run_baseline(config: EvalConfig, vo_cfg, seq, indices, max_diff: float, tra
     return len(indices), 0.0
 
 
-def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle, traj_path: Path):
+def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle, traj_path: Path,
+               vo_time: str = "timestamp"):
+    """One VO run over the frames ``indices``. ``vo_time="index"`` feeds the k-th frame to the VO
+    at time k (upstream's clock for most benchmarks, see ``EvalDatasetConfig.vo_time``); the
+    trajectory is written with the frames' own timestamps either way."""
     import torch
 
     from autoloop.inference import VisualOdometry
+    from autoloop.inference.trajectory import Trajectory
 
     intrinsics = tuple(float(v) for v in seq.intrinsics)
     vo = VisualOdometry(net, vo_cfg, intrinsics=intrinsics, device=config.device, seed=seed, update=oracle)
@@ -132,11 +137,11 @@ def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle,
         bar = tqdm(total=len(indices), desc=f"{seq.name} seed {seed}", unit="frame", leave=False)
     vo_seconds = 0.0
     try:
-        for i in indices:
+        for k, i in enumerate(indices):
             stamp, _ = frames[i]
             image = seq.load_image(i)
             start = time.perf_counter()
-            vo.track(stamp, image)
+            vo.track(float(k) if vo_time == "index" else stamp, image)
             vo_seconds += time.perf_counter() - start
             if bar is not None:
                 bar.update(1)
@@ -149,6 +154,9 @@ def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle,
     finally:
         if bar is not None:
             bar.close()
+    if vo_time == "index":
+        trajectory = Trajectory(np.array([frames[i][0] for i in indices], dtype=np.float64),
+                                trajectory.camera_to_world)
     rows = trajectory.pose_rows()
     if not np.isfinite(rows).all():
         bad = int((~np.isfinite(rows).all(axis=1)).sum())
@@ -230,7 +238,7 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
                 trial.frames, trial.vo_seconds = _run_baseline(config, vo_cfg, seq, indices, max_diff, traj_path)
             else:
                 trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, seed, oracle,
-                                                            traj_path)
+                                                            traj_path, ds_config.vo_time)
                 trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
             _score(trial, traj_path, gt_path, max_diff, require_all)
             _log(f"[{name}] trial {k} (seed {seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"

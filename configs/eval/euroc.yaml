@@ -12,3 +12,4 @@ depth_folder: depth_autoloop  # side folder of <image stem>.npy z-depth (generat
 association_max_diff: 0.01    # s; GT is 200 Hz, images 20 Hz
 camera: cam0              # camera folder under mav0/
 ground_truth_folder: state_groundtruth_estimate0  # body-frame GT; cam0 T_BS is applied to get camera poses
+vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_euroc.py); index | timestamp

@@ -15,3 +15,4 @@ association_max_diff: 0.01    # s; frames and GT carry the same frame indices
 frame_rate_hz: 30.0       # timestamps = frame index / 30 (the dataset has no clock)
 association_file: associations.txt  # 'idx depth/idx.png idx rgb/idx.png'; without it rgb/*.png in numeric order
 ground_truth_flip_y: true  # reflect y of world and camera: the files keep POV-Ray's y-up camera (published fy = -480); with it fy = +480
+vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_icl_nuim.py); index | timestamp

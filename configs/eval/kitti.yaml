@@ -11,3 +11,4 @@ depth_folder: depth_autoloop  # side folder of <image stem>.npy z-depth (generat
 association_max_diff: 0.01    # s; frames and GT share times.txt, so matches are exact
 camera: image_2           # left colour camera (DPVO's choice)
 ground_truth_frame: camera    # camera = poses/NN.txt (cam0) moved by the rectified baseline to image_2; cam0 = as published
+vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_kitti.py); index | timestamp

@@ -13,3 +13,4 @@ multiple: 16              # 640x480 stays
 depth_folder: depth_autoloop  # side folder of <image stem>.npy; else TartanAir's own depth_left/<stem>_depth.npy
 association_max_diff: 0.01    # frames and GT carry the same indices
 frame_rate_hz: 1.0        # timestamps = frame index / 1 (DPVO uses frame indices)
+vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_tartan.py); index | timestamp

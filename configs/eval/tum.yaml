@@ -16,3 +16,4 @@ depth_folder: depth_autoloop  # side folder of <image stem>.npy z-depth (generat
 association_max_diff: 0.01    # s; evo's default for TUM (GT 100 Hz, images 30 Hz)
 image_list: rgb.txt       # 'timestamp rgb/<timestamp>.png' lines
 ground_truth_file: groundtruth.txt  # 'timestamp tx ty tz qx qy qz qw' (colour camera, camera-to-world)
+vo_time: timestamp       # the motion model's clock: the images' seconds (upstream evaluate_tum.py); index | timestamp

@@ -64,8 +64,15 @@ class EvalDatasetConfig:
     depth_folder: str = "depth_autoloop"
     #: largest timestamp difference (s) when the evaluator associates estimate and ground truth.
     association_max_diff: float = 0.01
+    #: the clock the VO's motion model sees: "index" (the k-th tracked frame at time k, so the
+    #: gap ratio is exactly 1: upstream DPVO for EuRoC, KITTI, ICL-NUIM and TartanAir) or
+    #: "timestamp" (the frames' own seconds: upstream for TUM). The trajectory is written with
+    #: the frames' timestamps either way.
+    vo_time: str = "index"
 
     def __post_init__(self):
+        if self.vo_time not in ("index", "timestamp"):
+            raise ValueError(f"vo_time must be 'index' or 'timestamp', got {self.vo_time!r}")
         if self.stride < 1:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
         if self.multiple < 1:

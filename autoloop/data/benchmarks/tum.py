@@ -37,6 +37,7 @@ class TumConfig(EvalDatasetConfig):
     """TUM RGB-D options (see configs/eval/tum.yaml)."""
 
     sequences: list[str] = field(default_factory=lambda: list(TUM_FR1_SEQUENCES))
+    vo_time: str = "timestamp"  # upstream's evaluate_tum.py feeds the images' seconds
     calibration: str | None = "517.3 516.5 318.6 255.3 0.2624 -0.9531 -0.0054 0.0026 1.1633"
     crop: tuple[int, int, int, int] | None = (8, 8, 16, 16)
     #: image list file in the sequence folder.
