@@ -1,0 +1,209 @@
+"""The curriculum ablation: fine-tune one checkpoint under each w_loop curriculum, score each.
+
+For every arm (a curriculum) and seed: fine-tune ``weights`` on the training scenes and their
+loop database (``autoloop.train.main``; the seed fixes the clip stream, so every arm of a
+seed sees the same clips in the same steps), then evaluate the result on the held-out
+scenes (``autoloop.eval.main``: ATE after Sim(3) alignment, median over trials) and score
+its loop consistency (``autoloop.eval.loop_consistency``: the relative-pose error of the
+ground-truth revisit pairs, rotation in degrees and translation over the extent, the
+quantity the loop loss targets). Everything resumes: a rerun skips finished runs.
+
+Output in ``out``: ``runs.csv`` / ``runs.json`` (one row per arm and seed), ``results.md``
+(median and interquartile range per arm and metric, the paper's claimed ordering beside the
+measured one, wall time) and ``ablation.png`` (box plots).
+
+    python scripts/ablate.py --weights weights/dpvo_synthetic.pth --data-root data/revisit \\
+        --loops data/revisit_loops.db --heldout data/heldout --out runs/ablation --seeds 0 1 2 3 4
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["ARMS", "AblationConfig", "main"]
+
+#: arm -> curriculum overrides (configs/curriculum.yaml keys); w0 = 0.1, wF = 1 unless set
+ARMS = {
+    "ddpg": {"kind": "ddpg"},
+    "none": {"kind": "constant", "w0": 0.0, "wF": 0.0},
+    "constant-w0": {"kind": "constant"},
+    "constant-1": {"kind": "constant", "w0": 1.0, "wF": 1.0},
+    "linear": {"kind": "linear"},
+    "cosine": {"kind": "cosine"},
+}
+#: the paper's claim, best first: the agent, then fixed schedules, then no loop loss
+PAPER_ORDER = "ddpg < {constant-w0, constant-1, linear, cosine} < none"
+METRICS = ("ate", "loop_rotation_deg", "loop_translation_rel")
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One ablation (command line: ``scripts/ablate.py``)."""
+
+    #: the checkpoint every arm starts from (strict keys)
+    weights: Path
+    #: training scenes (TartanAir layout, with revisits) and their loop database
+    data_root: Path
+    loops_db: Path
+    #: held-out scenes (TartanAir layout) and the names to use (empty: every sequence found)
+    heldout_root: Path
+    out: Path = Path("runs/ablation")
+    heldout_sequences: list[str] = field(default_factory=list)
+    arms: list[str] = field(default_factory=lambda: list(ARMS))
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    #: fine-tuning config and overrides (the same for every arm but the curriculum)
+    train_config: Path = Path("configs/finetune_tiny.yaml")
+    train_overrides: list[str] = field(default_factory=list)
+    steps: int = 60
+    #: evaluation: VO config, trials per sequence, frames per sequence (None: all)
+    vo_config: Path = Path("configs/vo/synthetic.yaml")
+    vo_overrides: list[str] = field(default_factory=list)
+    trials: int = 1
+    max_frames: Optional[int] = None
+    #: revisit pairs of the loop-consistency score: at least this many frames apart
+    revisit_min_gap: int = 50
+
+    def __post_init__(self) -> None:
+        unknown = [a for a in self.arms if a not in ARMS]
+        if unknown:
+            raise ValueError(f"arms: unknown {unknown}; expected some of {list(ARMS)}")
+        if not self.seeds or self.steps < 1 or self.trials < 1:
+            raise ValueError("seeds must be non-empty, steps and trials >= 1")
+
+
+def _train(cfg: AblationConfig, arm: str, seed: int, folder: Path) -> Path:
+    from autoloop.train import load_train_config
+    from autoloop.train import main as train_main
+    from autoloop.train.checkpoints import list_checkpoints
+
+    overrides = [*cfg.train_overrides, f"steps={cfg.steps}", f"seed={seed}", "logging.progress=false"]
+    overrides += [f"curriculum.{key}={value}" for key, value in ARMS[arm].items()]
+    train_cfg = load_train_config(cfg.train_config, overrides)
+    train_cfg = dataclasses.replace(train_cfg, data_roots=[cfg.data_root], loops_db=cfg.loops_db,
+                                    weights=cfg.weights, out=folder)
+    summary = train_main(train_cfg, resume=bool(list_checkpoints(folder)))  # a finished run returns at once
+    if not summary["finished"]:
+        raise RuntimeError(f"{folder}: fine-tuning did not finish")
+    return folder / "model.pth"
+
+
+def _score(cfg: AblationConfig, weights: Path, folder: Path) -> dict:
+    from autoloop.data.trajectory_io import read_tum
+    from autoloop.eval import EvalConfig
+    from autoloop.eval import main as eval_main
+    from autoloop.eval.loop_consistency import loop_consistency, revisit_pairs
+
+    names = list(cfg.heldout_sequences) or sorted(p.parent.relative_to(cfg.heldout_root).as_posix()
+                                                  for p in cfg.heldout_root.glob("**/pose_left.txt"))
+    run = eval_main(EvalConfig(dataset="tartanair", root=cfg.heldout_root, out=folder, weights=weights,
+                               sequences=names, trials=cfg.trials, vo_config=cfg.vo_config,
+                               vo_overrides=list(cfg.vo_overrides), max_frames=cfg.max_frames, plots=False,
+                               progress=False, table_methods=[]))
+    ates, rotations, translations = [], [], []
+    for seq in run.sequences:
+        if seq.status != "ok":
+            raise RuntimeError(f"{folder}: {seq.name} failed: {seq.reason}")
+        ates.append(seq.median_ate)
+        gt = read_tum(folder / seq.groundtruth).camera_to_world
+        per_trial = [loop_consistency(read_tum(folder / t.trajectory).camera_to_world, gt, revisit_pairs(gt, min_gap=cfg.revisit_min_gap))
+                     for t in seq.ok_trials]
+        if per_trial[0]["pairs"]:
+            rotations.append(float(np.median([r["rotation_deg"] for r in per_trial])))
+            translations.append(float(np.median([r["translation_rel"] for r in per_trial])))
+    mean = lambda values: float(np.mean(values)) if values else None  # noqa: E731
+    return {"ate": mean(ates), "loop_rotation_deg": mean(rotations), "loop_translation_rel": mean(translations),
+            "sequences": len(ates), "sequences_with_revisits": len(rotations)}
+
+
+def main(cfg: AblationConfig) -> dict:
+    """Run (or resume) the ablation; returns ``{"rows", "summary", "seconds"}`` (also written to ``cfg.out``)."""
+    from autoloop.utils.io import atomic_write_text
+
+    started = time.perf_counter()
+    out = Path(cfg.out)
+    rows = []
+    for seed in cfg.seeds:
+        for arm in cfg.arms:
+            folder = out / arm / f"seed_{seed}"
+            record_path = folder / "scores.json"
+            if record_path.is_file():
+                rows.append(json.loads(record_path.read_text()))
+                continue
+            t0 = time.perf_counter()
+            weights = _train(cfg, arm, seed, folder / "train")
+            row = {"arm": arm, "seed": seed, **_score(cfg, weights, folder / "eval"),
+                   "seconds": time.perf_counter() - t0}
+            atomic_write_text(record_path, json.dumps(row, indent=2) + "\n")
+            rows.append(row)
+            print(f"[ablation] {arm} seed {seed}: ATE {row['ate']:.4f} m, loop rotation "
+                  f"{row['loop_rotation_deg']} deg, translation {row['loop_translation_rel']}", flush=True)
+    summary = summarize(rows, cfg.arms)
+    seconds = time.perf_counter() - started
+    atomic_write_text(out / "runs.json", json.dumps({"rows": rows, "summary": summary}, indent=2) + "\n")
+    header = ["arm", "seed", *METRICS, "seconds"]
+    atomic_write_text(out / "runs.csv", ",".join(header) + "\n" + "".join(
+        ",".join("" if r.get(k) is None else str(r[k]) for k in header) + "\n" for r in rows))
+    atomic_write_text(out / "results.md", results_markdown(summary, cfg, seconds))
+    plot(rows, cfg.arms, out / "ablation.png")
+    return {"rows": rows, "summary": summary, "seconds": seconds}
+
+
+def summarize(rows: list[dict], arms: list[str]) -> dict:
+    """Per arm and metric: median, 25th and 75th percentile over the seeds, and the count."""
+    summary = {}
+    for arm in arms:
+        entry = {}
+        for metric in METRICS:
+            values = np.array([r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None], float)
+            entry[metric] = (None if len(values) == 0 else
+                             {"median": float(np.median(values)), "p25": float(np.percentile(values, 25)),
+                              "p75": float(np.percentile(values, 75)), "n": int(len(values))})
+        summary[arm] = entry
+    return summary
+
+
+def results_markdown(summary: dict, cfg: AblationConfig, seconds: float) -> str:
+    def cell(stat):
+        return "-" if stat is None else f"{stat['median']:.4g} [{stat['p25']:.4g}, {stat['p75']:.4g}]"
+
+    lines = ["# Curriculum ablation", "",
+             f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`), seeds "
+             f"{list(cfg.seeds)} (the same clips for every arm of a seed); held-out `{cfg.heldout_root}`, "
+             f"{cfg.trials} trial(s) per sequence. Cells: median [25th, 75th percentile] over the seeds.", "",
+             "| arm | ATE [m] | loop rotation error [deg] | loop translation error / extent |", "|---|---|---|---|"]
+    for arm, entry in summary.items():
+        lines.append(f"| {arm} | " + " | ".join(cell(entry[m]) for m in METRICS) + " |")
+    ranked = sorted((entry["ate"]["median"], arm) for arm, entry in summary.items() if entry["ate"])
+    lines += ["", f"Paper's claimed ordering: {PAPER_ORDER}.",
+              "Measured ordering by median ATE: " + " < ".join(arm for _, arm in ranked) + ".",
+              "Arms whose interquartile ranges overlap cannot be told apart at this seed count.",
+              "", f"Wall time: {seconds / 60:.1f} min."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], arms: list[str], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    titles = {"ate": "ATE [m]", "loop_rotation_deg": "loop rotation error [deg]",
+              "loop_translation_rel": "loop translation error / extent"}
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4))
+    for axis, metric in zip(axes, METRICS):
+        data = [[r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None] for arm in arms]
+        axis.boxplot(data, tick_labels=arms)
+        axis.set_title(titles[metric])
+        axis.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

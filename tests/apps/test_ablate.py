@@ -1,0 +1,47 @@
+"""The curriculum ablation end to end at a tiny size: two arms, one seed, two steps, from a
+checkpoint, on the trainer tests' generated scenes and a held-out scene; it resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    from autoloop.data.synthetic import SyntheticConfig, generate
+
+    root = tmp_path_factory.mktemp("ablation_heldout")
+    generate(root / "room_revisit_h", SyntheticConfig(frames=48, width=160, height=120, seed=901, world="room",
+                                                      speed=0.25, path="loop", laps=2))
+    return root
+
+
+def test_two_arms_one_seed(train_data, heldout, tmp_path):
+    from autoloop.apps.ablate import AblationConfig, main
+    from autoloop.model.network import AutoLoopNet
+
+    torch.manual_seed(0)
+    start = tmp_path / "start.pth"
+    torch.save(AutoLoopNet().state_dict(), start)
+    cfg = AblationConfig(weights=start, data_root=train_data["root"], loops_db=train_data["db"], heldout_root=heldout,
+                         out=tmp_path / "ablation", arms=["none", "constant-1"], seeds=[0], steps=2,
+                         train_overrides=["sampling.num_frames=8", "model.patches_per_image=6", "model.iterations=4"],
+                         vo_overrides=["motion_probe_thresh=0.0", "patches_per_frame=16"], revisit_min_gap=16)
+    result = main(cfg)
+    rows = {r["arm"]: r for r in result["rows"]}
+    assert set(rows) == {"none", "constant-1"}
+    for row in rows.values():
+        assert row["ate"] > 0 and row["sequences"] == 1 and row["sequences_with_revisits"] == 1
+        assert row["loop_rotation_deg"] >= 0 and row["loop_translation_rel"] >= 0
+    # the arms differ only in w_loop: w = 0 against w = 1 on the same clips
+    w = {arm: [json.loads(line)["w_loop"] for line in (cfg.out / arm / "seed_0" / "train" / "metrics.jsonl")
+               .read_text().splitlines()] for arm in rows}
+    assert w["none"] == [0.0, 0.0] and w["constant-1"] == [1.0, 1.0]
+    text = (cfg.out / "results.md").read_text()
+    assert "| none |" in text and "Paper's claimed ordering" in text and "Wall time" in text
+    assert (cfg.out / "ablation.png").stat().st_size > 5000
+    again = main(cfg)  # resumes: every run is read back
+    assert again["rows"] == result["rows"]
