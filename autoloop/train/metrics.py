@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 from autoloop.utils.io import atomic_write_text
 
-__all__ = ["RECORD_KEYS", "TENSORBOARD_TAGS", "MetricsLog", "read_metrics"]
+__all__ = ["RECORD_KEYS", "TENSORBOARD_TAGS", "MetricsLog", "read_jsonl", "read_metrics"]
 
 #: keys of every metrics.jsonl record. ``loss``, ``flow``, ``pose``: means over the step's clips
 #: (all ranks); ``loop``: mean over the clips whose loop loss was computed (``loop_clips``; 0
@@ -60,18 +60,23 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def read_metrics(run_dir: str | Path) -> list[dict]:
-    """The records of ``RUN_DIR/metrics.jsonl`` (a torn last line, from a kill, is ignored)."""
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no metrics (is {run_dir} a fine-tuning run folder?)")
+def read_jsonl(path: str | Path) -> list[dict]:
+    """The JSON records of a ``.jsonl`` file, one per line (a torn last line, from a kill, is ignored)."""
     records = []
-    for line in path.read_text().splitlines():
+    for line in Path(path).read_text().splitlines():
         try:
             records.append(json.loads(line))
         except json.JSONDecodeError:
             continue
     return records
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """The records of ``RUN_DIR/metrics.jsonl``."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no metrics (is {run_dir} a fine-tuning run folder?)")
+    return read_jsonl(path)
 
 
 class MetricsLog:

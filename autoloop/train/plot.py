@@ -10,12 +10,11 @@ when it acted, and the learning rate on a second axis. Skipped steps are marked.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from autoloop.train.metrics import read_metrics
+from autoloop.train.metrics import read_jsonl, read_metrics
 
 __all__ = ["plot_run", "main"]
 
@@ -110,15 +109,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 2
 
 def _read_validations(run_dir: Path) -> list[dict]:
     path = run_dir / "validation.jsonl"
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
+    return read_jsonl(path) if path.is_file() else []
 
 
 def _plot_validations(axis, validations: list[dict]) -> None:
