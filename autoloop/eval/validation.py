@@ -3,7 +3,8 @@
 ``Validator(cfg.validation, run_dir, data_roots)`` is the callable the trainer's run loop
 calls at ``validation.every`` steps (``autoloop.train.main(..., validator=)``): it writes the
 step's weights to ``RUN_DIR/validation/step_NNNNNNN/model.pth`` and runs
-``autoloop.eval.main`` on them into that folder, so a validation is exactly an ``eval.py``
+``autoloop.eval.main`` on them into that folder (its console report goes to ``eval.log``
+there), so a validation is exactly an ``eval.py``
 run (same readers, VO, evo ATE after Sim(3) alignment, medians over trials, results files)
 and can be rerun or inspected as one. It lives on the evaluation floor; the training floor
 only calls it.
@@ -16,6 +17,7 @@ comparable.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -73,7 +75,9 @@ class Validator:
                               sequences=list(cfg.sequences), trials=cfg.trials, vo_config=cfg.vo_config,
                               vo_overrides=list(cfg.vo_overrides), device=self.device, max_frames=cfg.max_frames,
                               plots=False, resume=False, progress=False, table_methods=[])
-        with _quiet_threads(torch):
+        out.mkdir(parents=True, exist_ok=True)
+        # the evaluation's own report goes to its folder, the run's console keeps one line
+        with _quiet_threads(torch), open(out / "eval.log", "w") as log, contextlib.redirect_stdout(log):
             run = evaluate(eval_cfg)
         per_sequence, relative = {}, {}
         for seq in run.sequences:
