@@ -182,6 +182,18 @@ def _fmt_ours(value: float | None) -> str:
     return f"{value:.3f}" if value >= 0.01 else f"{value:.2e}"
 
 
+def _association_medians(run: RunResult) -> list[tuple[str, float, float]]:
+    """``(column or name, exact median, dpvo median)`` of the sequences scored both ways."""
+    out = []
+    for seq in run.sequences:
+        trials = [t for t in seq.ok_trials if "ate_dpvo_association" in t.ate_stats]
+        if trials and len(trials) == len(seq.trials):
+            out.append((seq.column or seq.name,
+                        float(statistics.median(t.ate_stats["ate_exact_association"] for t in trials)),
+                        float(statistics.median(t.ate_stats["ate_dpvo_association"] for t in trials))))
+    return out
+
+
 def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop")) -> str:
     """The paper's layout: methods as rows, sequences then averages (and FPS) as columns."""
     bench = benchmark_for(run.dataset)
@@ -237,6 +249,11 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
     if footnotes:
         lines.append("")
         lines += [f"[{i}] failed: {text}" for i, text in enumerate(footnotes, start=1)]
+    both = _association_medians(run)
+    if both:
+        lines += ["", "Both ICL-NUIM associations (median ATE [m], exact / upstream's dpvo: estimate frame s·j "
+                  "dated as frame s·j + 1, first ceil(L/s) estimates only): "
+                  + ", ".join(f"{name} {_fmt_ours(a)} / {_fmt_ours(b)}" for name, a, b in both)]
     if run.random_weights:
         lines += ["", "**WARNING: random network weights (no --weights): these ATEs only show that the chain runs; "
                       "they say nothing about accuracy.**"]

@@ -165,11 +165,31 @@ def _run_trial(config: EvalConfig, net, vo_cfg, seq, indices, seed: int, oracle,
     return len(indices), vo_seconds
 
 
-def _score(trial: TrialResult, traj_path: Path, gt_path: Path, max_diff: float, require_all: bool):
+def _score(trial: TrialResult, traj_path: Path, gt_path: Path, max_diff: float, require_all: bool,
+           ds_config=None):
     result = ate_from_files(traj_path, gt_path, max_diff=max_diff, require_all=require_all)
     trial.ate = result.rmse
     trial.ate_stats = result.summary()
+    if getattr(ds_config, "association", None) is not None:  # ICL-NUIM: score both associations
+        upstream = _score_dpvo_association(traj_path, gt_path, ds_config, max_diff)
+        trial.ate_stats.update(ate_exact_association=result.rmse, ate_dpvo_association=upstream.rmse,
+                               dpvo_association_matched=upstream.num_matched)
+        if ds_config.association == "dpvo":
+            trial.ate = upstream.rmse
     return result
+
+
+def _score_dpvo_association(traj_path: Path, gt_path: Path, ds_config, max_diff: float):
+    """The estimate re-dated as upstream's evaluate_icl_nuim.py dates it, written beside it
+    (``trial_KK_dpvo.tum``) and scored (``autoloop.data.benchmarks.icl_nuim.dpvo_association``)."""
+    from autoloop.data.benchmarks.icl_nuim import dpvo_association
+    from autoloop.data.trajectory_io import read_tum, write_tum
+
+    estimate = read_tum(traj_path)
+    stamps = dpvo_association(estimate.timestamps, ds_config.stride, ds_config.frame_rate_hz)
+    shifted = write_tum(traj_path.with_name(traj_path.stem + "_dpvo.tum"), estimate.camera_to_world[: len(stamps)],
+                        stamps)
+    return ate_from_files(shifted, gt_path, max_diff=max_diff)
 
 
 def _fingerprint(config: EvalConfig, vo_cfg, ds_config, name: str, frames: int) -> str:
@@ -240,7 +260,7 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
                 trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, seed, oracle,
                                                             traj_path, ds_config.vo_time)
                 trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
-            _score(trial, traj_path, gt_path, max_diff, require_all)
+            _score(trial, traj_path, gt_path, max_diff, require_all, ds_config)
             _log(f"[{name}] trial {k} (seed {seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"
                  + (f", {trial.fps:.2f} frames/s" if trial.fps else ""))
         except KeyboardInterrupt:

@@ -16,3 +16,5 @@ frame_rate_hz: 30.0       # timestamps = frame index / 30 (the dataset has no cl
 association_file: associations.txt  # 'idx depth/idx.png idx rgb/idx.png'; without it rgb/*.png in numeric order
 ground_truth_flip_y: true  # reflect y of world and camera: the files keep POV-Ray's y-up camera (published fy = -480); with it fy = +480
 vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_icl_nuim.py); index | timestamp
+association: exact       # exact: each estimate meets its own frame's ground truth; dpvo: upstream's evaluate_icl_nuim.py
+                          #   (estimate s*j dated as frame s*j + 1, first ceil(L/s) only); results.md prints both

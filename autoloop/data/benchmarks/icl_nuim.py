@@ -40,7 +40,8 @@ from autoloop.data.benchmarks.base import BenchmarkDataset, BenchmarkSequence, E
 from autoloop.data.image_stream import list_images
 from autoloop.data.trajectory_io import DatasetError, read_tum
 
-__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "ground_truth_name", "sequence_key", "flip_y"]
+__all__ = ["IclNuimConfig", "IclNuimSequence", "IclNuimDataset", "ICL_SEQUENCES", "dpvo_association",
+           "ground_truth_name", "sequence_key", "flip_y"]
 
 ICL_SEQUENCES = ([f"living_room_traj{k}_frei_png" for k in range(4)] + [f"traj{k}_frei_png" for k in range(4)])
 
@@ -59,9 +60,16 @@ class IclNuimConfig(EvalDatasetConfig):
     #: reflect y of world and camera (C -> F C F): the files' y-up camera becomes the project's
     #: y-down camera that goes with fy = +480 (see the module docstring).
     ground_truth_flip_y: bool = True
+    #: how estimates meet the ground truth: "exact" (each frame its own index) or "dpvo"
+    #: (upstream's evaluate_icl_nuim.py: the strided estimates get the timestamps
+    #: ``arange(1, L + 1, stride)``, so estimate frame ``s·j`` meets ground-truth frame ``s·j + 1``
+    #: and only the first ``ceil(L / s)`` estimates are scored; see ``dpvo_association``)
+    association: str = "exact"
 
     def __post_init__(self):
         super().__post_init__()
+        if self.association not in ("exact", "dpvo"):
+            raise ValueError(f"association must be 'exact' or 'dpvo', got {self.association!r}")
         if self.frame_rate_hz <= 0:
             raise ValueError(f"frame_rate_hz must be > 0, got {self.frame_rate_hz}")
 
@@ -93,6 +101,15 @@ def flip_y(camera_to_world: np.ndarray) -> np.ndarray:
     out = np.asarray(camera_to_world, dtype=np.float64).copy()
     out[:, [1, 3, 5]] *= -1.0
     return out
+
+
+def dpvo_association(timestamps: np.ndarray, stride: int, frame_rate_hz: float) -> np.ndarray:
+    """Upstream's ICL-NUIM estimate timestamps: ``arange(1, L + 1, stride)`` frame indices (in
+    seconds at ``frame_rate_hz``) for the L strided estimates, so the j-th estimate (frame
+    ``stride·j``) is dated as frame ``stride·j + 1`` and only the first ``ceil(L / stride)`` are
+    dated at all. Returns those ``ceil(L / stride)`` timestamps."""
+    count = len(np.asarray(timestamps))
+    return np.arange(1, count + 1, stride, dtype=np.float64) / frame_rate_hz
 
 
 def _index_of(path: Path, source: Path, number: int) -> int:
@@ -128,9 +145,10 @@ class IclNuimSequence(BenchmarkSequence):
             missing = [p for p in paths if not p.is_file()]
             if missing:
                 raise DatasetError(f"{missing[0]}: image listed in {assoc} not found ({len(missing)} missing)")
-        else:
-            images = list_images(self.path / "rgb")
-            keyed = sorted((_index_of(p, self.path / "rgb", 0), p) for p in images)
+        else:  # rgb/*.png, or (DPVO's living_room_trajK_loop folders) the images in the folder itself
+            folder = self.path / "rgb" if (self.path / "rgb").is_dir() else self.path
+            images = list_images(folder)
+            keyed = sorted((_index_of(p, folder, 0), p) for p in images)
             indices, paths = [float(k) for k, _ in keyed], [p for _, p in keyed]
         return np.asarray(indices) / self.config.frame_rate_hz, paths
 
@@ -170,7 +188,8 @@ class IclNuimDataset(BenchmarkDataset):
         return f"{key[0]}-kt{key[1]}" if key is not None and key[1] <= 3 else None
 
     def _discover(self):
-        found = {p.name: p for p in self.root.iterdir() if p.is_dir() and (p / "rgb").is_dir()}
+        found = {p.name: p for p in self.root.iterdir() if p.is_dir() and ((p / "rgb").is_dir() or (
+            sequence_key(p.name) is not None and any(p.glob("*.png"))))}
         if (self.root / "rgb").is_dir():
             found[self.root.name] = self.root
         # a configured name also finds the same trajectory under the other naming convention
