@@ -148,12 +148,21 @@ def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: value}
 
 
-def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any], free: tuple[str, ...] = ()) -> list[str]:
-    """``"key: checkpoint X, now Y"`` for every leaf that differs, skipping keys under ``free``."""
+def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any], free: tuple[str, ...] = (),
+                       defaults: Mapping[str, Any] | None = None) -> list[str]:
+    """``"key: checkpoint X, now Y"`` for every leaf that differs, skipping keys under ``free``.
+
+    ``defaults``: the config's default values; a key the checkpoint does not have (added to
+    the config after it was written) counts as its default there, so a run resumed after an
+    upgrade is not refused for settings it ran with implicitly.
+    """
     old, new = _flatten(saved), _flatten(current)
+    implicit = _flatten(defaults) if defaults is not None else {}
     lines = []
     for key in sorted(set(old) | set(new)):
         if any(key == f or key.startswith(f + ".") for f in free):
+            continue
+        if key not in old and key in implicit and implicit[key] == new.get(key, "<absent>"):
             continue
         if old.get(key, "<absent>") != new.get(key, "<absent>"):
             lines.append(f"{key}: checkpoint {old.get(key, '<absent>')!r}, now {new.get(key, '<absent>')!r}")

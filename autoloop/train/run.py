@@ -56,7 +56,8 @@ def _resume(trainer: Trainer, cfg: TrainConfig, run_dir: Path, fingerprint: str,
         return None, None
     path, payload = found
     training = payload["training"]
-    problems = config_differences(payload.get("config") or {}, to_dict(cfg), RESUME_FREE_KEYS)
+    problems = config_differences(payload.get("config") or {}, to_dict(cfg), RESUME_FREE_KEYS,
+                                  defaults=to_dict(TrainConfig()))
     if training.get("data_fingerprint") != fingerprint:
         problems.append(f"data: the loop database or the sequences changed since {path.name} "
                         f"(fingerprint {str(training.get('data_fingerprint'))[:12]}…, now {fingerprint[:12]}…)")

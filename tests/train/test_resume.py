@@ -85,3 +85,19 @@ def test_resume_with_changed_database_is_refused(train_data, reference_run, tmp_
     result = run_finetune(data, run, "--resume", steps=STEPS, sets=SETS, check=False)
     assert result.returncode == 2
     assert "data: the loop database or the sequences changed" in result.stderr
+
+
+def test_a_key_added_after_the_checkpoint_counts_as_its_default():
+    """A run written before a config key existed resumes when the key keeps its default, and is
+    refused, naming the key, when the key is set to something else."""
+    from autoloop.config import to_dict
+    from autoloop.train.checkpoints import config_differences
+    from autoloop.train.config import TrainConfig
+
+    current = to_dict(TrainConfig())
+    saved = to_dict(TrainConfig())
+    del saved["loss"]["loop_iterations"]  # written by an older version
+    assert config_differences(saved, current, defaults=current) == []
+    current["loss"]["loop_iterations"] = "all"
+    assert config_differences(saved, current, defaults=to_dict(TrainConfig())) == [
+        "loss.loop_iterations: checkpoint '<absent>', now 'all'"]
