@@ -35,6 +35,7 @@ import numpy as np
 
 from autoloop.config import load_config, resolve_config_path, to_dict
 from autoloop.eval.config import INDEX_PROTOCOL_DATASETS, EvalConfig
+from autoloop.eval.conventions import check_convention
 from autoloop.eval.metrics import EvaluationFailure, ate_from_files, evo_command
 from autoloop.eval.published import paper_column
 from autoloop.eval.results import RunResult, SequenceResult, TrialResult, markdown_table, write_results
@@ -261,6 +262,11 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
                                                             traj_path, ds_config.vo_time)
                 trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
             _score(trial, traj_path, gt_path, max_diff, require_all, ds_config)
+            if k == 0:  # the frame-convention guard (autoloop.eval.conventions)
+                others = check_convention(config.dataset, Path(config.root), ds_config, name, traj_path,
+                                          trial.ate_stats["ate_rmse"], folder, max_diff, require_all)
+                if others:
+                    trial.ate_stats["convention_alternatives"] = {str(v): a for v, a in others.items()}
             _log(f"[{name}] trial {k} (seed {seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"
                  + (f", {trial.fps:.2f} frames/s" if trial.fps else ""))
         except KeyboardInterrupt:

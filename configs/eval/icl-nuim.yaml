@@ -18,3 +18,4 @@ ground_truth_flip_y: true  # reflect y of world and camera: the files keep POV-R
 vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_icl_nuim.py); index | timestamp
 association: exact       # exact: each estimate meets its own frame's ground truth; dpvo: upstream's evaluate_icl_nuim.py
                           #   (estimate s*j dated as frame s*j + 1, first ceil(L/s) only); results.md prints both
+convention_check: true    # also score trial 0 under the other frame convention; fail, naming it, if that fits clearly better

@@ -12,3 +12,4 @@ association_max_diff: 0.01    # s; frames and GT share times.txt, so matches are
 camera: image_2           # left colour camera (DPVO's choice)
 ground_truth_frame: camera    # camera = poses/NN.txt (cam0) moved by the rectified baseline to image_2; cam0 = as published
 vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_kitti.py); index | timestamp
+convention_check: true    # also score trial 0 under the other frame convention; fail, naming it, if that fits clearly better

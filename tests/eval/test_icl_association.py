@@ -72,3 +72,21 @@ def test_dpvo_loop_folders_are_found(icl_root, tmp_path):
     assert "living_room_traj1_frei_png" in ds.sequence_names() or "living_room_traj1_loop" in ds.sequence_names()
     seq = ds.sequence("living_room_traj1_frei_png")
     assert len(seq.frames(1)) == len(list((source / "rgb").glob("*.png")))
+
+
+def test_the_convention_guard_fails_a_wrong_flip(icl_root, tmp_path):
+    """A generated ICL layout read with the wrong y-flip: the oracle's trajectory fits the other
+    convention clearly better, so the sequence fails, naming the setting; the right one passes
+    and records what the other scored."""
+    from autoloop.eval import EvalConfig, main
+
+    (name,) = [p.name for p in icl_root.iterdir() if p.is_dir()]
+    runs = {}
+    for flip in ("true", "false"):
+        runs[flip] = main(EvalConfig(dataset="icl-nuim", root=icl_root, out=tmp_path / flip, sequences=[name],
+                                     trials=1, oracle=True, vo_config="configs/vo/synthetic.yaml",
+                                     dataset_overrides=[f"ground_truth_flip_y={flip}"], plots=False, progress=False))
+    right, wrong = runs["true"].sequences[0], runs["false"].sequences[0]
+    assert right.status == "ok"
+    assert right.trials[0].ate_stats["convention_alternatives"]["False"] > 2 * right.trials[0].ate
+    assert wrong.status == "failed" and "ground_truth_flip_y=True" in wrong.reason

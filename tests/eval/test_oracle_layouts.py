@@ -197,6 +197,11 @@ def test_kitti_cam0_ground_truth_frame_fails(layouts, tmp_path):
     """poses/NN.txt as published (cam0), not moved to the image_2 camera that is read."""
     root, folder, name, extent, good = _good_run(layouts, "kitti")
     seq = _rescore_with("kitti", root, name, good, tmp_path / "bad", dataset_overrides=["ground_truth_frame=cam0"])
+    # the convention guard sees that the other setting fits far better, and says which
+    assert seq.status == "failed" and "with ground_truth_frame=camera trial 0 aligns" in seq.reason, seq.reason
+    assert "--dataset-set ground_truth_frame=camera" in seq.reason
+    seq = _rescore_with("kitti", root, name, good, tmp_path / "unguarded",
+                        dataset_overrides=["ground_truth_frame=cam0", "convention_check=false"])
     assert seq.status == "ok"
     assert seq.median_ate > FACTOR * _ate_of(good, name)
 
@@ -205,6 +210,10 @@ def test_icl_nuim_without_y_flip_fails(layouts, tmp_path):
     """The freiburg files' y-up camera taken as the project's y-down camera."""
     root, folder, name, extent, good = _good_run(layouts, "icl-nuim")
     seq = _rescore_with("icl-nuim", root, name, good, tmp_path / "bad", dataset_overrides=["ground_truth_flip_y=false"])
+    assert seq.status == "failed" and "with ground_truth_flip_y=True trial 0 aligns" in seq.reason, seq.reason
+    assert "--dataset-set ground_truth_flip_y=true" in seq.reason
+    seq = _rescore_with("icl-nuim", root, name, good, tmp_path / "unguarded",
+                        dataset_overrides=["ground_truth_flip_y=false", "convention_check=false"])
     assert seq.status == "ok"
     assert seq.median_ate > FACTOR * _ate_of(good, name)
 

@@ -69,6 +69,10 @@ class EvalDatasetConfig:
     #: "timestamp" (the frames' own seconds: upstream for TUM). The trajectory is written with
     #: the frames' timestamps either way.
     vo_time: str = "index"
+    #: score trial 0 also under the other value of the benchmark's frame-convention setting
+    #: (ICL-NUIM ``ground_truth_flip_y``, KITTI ``ground_truth_frame``) and fail the sequence,
+    #: naming the setting, when that one aligns clearly better (autoloop.eval.conventions)
+    convention_check: bool = True
 
     def __post_init__(self):
         if self.vo_time not in ("index", "timestamp"):
