@@ -69,8 +69,52 @@ def _setup_context(ctx, inputs, output):
 def _backward(ctx, grad):
     (coords,) = ctx.saved_tensors
     H, W = ctx.size
+    if grad.device.type == "cpu" and ctx.radius == 0:
+        # 1x1 windows of the 384-channel context map: the CPU kernel's per-channel walk over
+        # all windows (strided reads) ran 3.6x slower than one scatter_add (26 vs 7 ms at
+        # inference size); for the 3x3 matching windows the kernel was as fast or faster
+        return patchify_backward_scatter(grad, coords, ctx.radius, H, W), None, None
     grad_fmap = torch.ops.autoloop.patchify_backward(grad.contiguous(), coords, ctx.radius, H, W)
     return grad_fmap, None, None
+
+
+def patchify_backward_scatter(grad: torch.Tensor, coords: torch.Tensor, radius: int, height: int,
+                              width: int) -> torch.Tensor:
+    """The gradient of ``patchify`` with respect to the map, in plain PyTorch.
+
+    Args:
+        grad: (B, M, C, D, D) gradient of the windows (D = 2r + 1).
+        coords: (B, M, 2) window centres (x, y).
+        radius, height, width: r and the map's H, W.
+
+    Returns:
+        (B, C, H, W) in ``grad``'s dtype (half types accumulated in float32 and rounded once):
+        each window pixel's gradient spread over its four bilinear taps (taps outside the map
+        dropped), summed over the windows.
+    """
+    dtype = grad.dtype
+    work = opmath_dtype(dtype)
+    B, M, C, D, _ = grad.shape
+    g = grad.to(work).permute(0, 2, 1, 3, 4)  # (B, C, M, D, D)
+    coords = coords.detach().to(work)
+    origin = torch.floor(coords)
+    frac = coords - origin
+    fx = frac[..., 0][:, None, :, None, None]
+    fy = frac[..., 1][:, None, :, None, None]
+    # window pixel (i, j) reads taps (i + a, j + b), a, b in {0, 1}, with the bilinear weights
+    taps = torch.zeros(B, C, M, D + 1, D + 1, dtype=work, device=grad.device)
+    taps[..., :-1, :-1] += (1 - fy) * (1 - fx) * g
+    taps[..., :-1, 1:] += (1 - fy) * fx * g
+    taps[..., 1:, :-1] += fy * (1 - fx) * g
+    taps[..., 1:, 1:] += fy * fx * g
+    steps = torch.arange(D + 1, device=grad.device)
+    cols = origin[..., 0].long()[:, :, None, None] - radius + steps[None, None, None, :]
+    rows = origin[..., 1].long()[:, :, None, None] - radius + steps[None, None, :, None]
+    inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+    flat = (rows.clamp(0, height - 1) * width + cols.clamp(0, width - 1)).reshape(B, 1, -1).expand(B, C, -1)
+    taps = (taps * inside[:, None].to(work)).reshape(B, C, -1)
+    out = torch.zeros(B, C, height * width, dtype=work, device=grad.device).scatter_add_(2, flat, taps)
+    return out.reshape(B, C, height, width).to(dtype)
 
 
 def _fake_forward(fmap, coords, radius):

@@ -152,3 +152,23 @@ def test_opcheck_half(device, dtype):
     torch.library.opcheck(torch.ops.autoloop.patchify_forward.default, (fmap.requires_grad_(True), coords, 1))
     grad = torch.randn(2, 7, 5, 3, 3, device=device).to(dtype)
     torch.library.opcheck(torch.ops.autoloop.patchify_backward.default, (grad, coords, 1, 9, 11))
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2])
+def test_scatter_backward_equals_the_references_gradient(radius):
+    """The CPU backward of the 1x1 windows (``patchify_backward_scatter``) against autograd through
+    the reference in float64, windows across the borders included; half grads are summed in
+    float32 and rounded once."""
+    from autoloop.ops.patchify import patchify_backward_scatter, patchify_reference
+
+    g = torch.Generator().manual_seed(radius)
+    fmap = torch.randn(2, 3, 7, 9, generator=g, dtype=torch.float64, requires_grad=True)
+    coords = torch.rand(2, 11, 2, generator=g, dtype=torch.float64) * torch.tensor([12.0, 10.0]) - 1.5
+    out = patchify_reference(fmap, coords, radius)
+    grad = torch.randn(out.shape, generator=g, dtype=torch.float64)
+    (expected,) = torch.autograd.grad(out, fmap, grad)
+    torch.testing.assert_close(patchify_backward_scatter(grad, coords, radius, 7, 9), expected, rtol=1e-12, atol=1e-12)
+    half = patchify_backward_scatter(grad.to(torch.bfloat16), coords.float(), radius, 7, 9)
+    assert half.dtype == torch.bfloat16
+    widened = patchify_backward_scatter(grad.to(torch.bfloat16).float(), coords.float(), radius, 7, 9)
+    assert torch.equal(half, widened.to(torch.bfloat16))
