@@ -1,8 +1,13 @@
 """A guard against a wrong frame convention in a benchmark's ground truth.
 
-Some readers have a setting for how the published ground truth is turned into the imaged
-camera's poses: ICL-NUIM's ``ground_truth_flip_y`` (the freiburg files' y-up camera) and
-KITTI's ``ground_truth_frame`` (``poses/NN.txt`` are cam0's, the images image_2's). A wrong
+Each reader has a setting for how the published ground truth is turned into the imaged
+camera's poses: ICL-NUIM's ``ground_truth_flip_y`` (the freiburg files' y-up camera), KITTI's
+``ground_truth_frame`` (``poses/NN.txt`` are cam0's, the images image_2's), EuRoC's
+``ground_truth_frame`` (the state estimate is the IMU's, the images cam0's). TUM's ground
+truth is the colour camera's already, and TartanAir's NED -> camera reorder (DPVO's
+``[1, 2, 0, 4, 5, 3, 6]``) is a proper rotation of world and body alike: the positions of
+either reading are a rotated copy of the other's, so the Sim(3)-aligned ATE is the same and
+no guard is needed (tested on random walks). A wrong
 value is easy to miss: on lr kt0 a wrong flip costs at least 0.24 m, yet every number still
 looks like an ATE. So trial 0 of every sequence is also scored against the ground truth read
 with the other value(s); when one of them aligns clearly better (``FACTOR`` times lower ATE,
@@ -25,6 +30,7 @@ __all__ = ["CONVENTIONS", "FACTOR", "MIN_GAIN", "check_convention"]
 CONVENTIONS = {
     "icl-nuim": ("ground_truth_flip_y", (True, False)),
     "kitti": ("ground_truth_frame", ("camera", "cam0")),
+    "euroc": ("ground_truth_frame", ("camera", "body")),
 }
 #: the other convention must align this many times better ...
 FACTOR = 2.0

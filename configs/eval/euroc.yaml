@@ -13,3 +13,5 @@ association_max_diff: 0.01    # s; GT is 200 Hz, images 20 Hz
 camera: cam0              # camera folder under mav0/
 ground_truth_folder: state_groundtruth_estimate0  # body-frame GT; cam0 T_BS is applied to get camera poses
 vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_euroc.py); index | timestamp
+convention_check: true    # also score trial 0 under the other frame convention; fail, naming it, if that fits clearly better
+ground_truth_frame: camera  # camera: the IMU state moved to cam0 by the T_BS (the imaged camera); body: as published

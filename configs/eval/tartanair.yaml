@@ -14,3 +14,4 @@ depth_folder: depth_autoloop  # side folder of <image stem>.npy; else TartanAir'
 association_max_diff: 0.01    # frames and GT carry the same indices
 frame_rate_hz: 1.0        # timestamps = frame index / 1 (DPVO uses frame indices)
 vo_time: index           # the motion model's clock: frame index, gap ratio 1 (upstream evaluate_tartan.py); index | timestamp
+convention_check: true    # no effect here: the NED -> camera reorder is a proper rotation of world and body, so the ATE is the same either way

@@ -228,3 +228,35 @@ def test_tartanair_wrong_calibration_fails(layouts, tmp_path):
     finally:
         calib.unlink()
     assert seq.status != "ok" or seq.median_ate > FACTOR * _ate_of(good, name)
+
+
+def test_convention_guard_names_euroc_body_frame(layouts, tmp_path):
+    """EuRoC's IMU path taken as the camera's: the guard scores trial 0 the other way too and
+    fails the sequence, naming the right value."""
+    root, folder, name, extent, good = _good_run(layouts, "euroc")
+    seq = _rescore_with("euroc", root, name, good, tmp_path / "bad", dataset_overrides=["ground_truth_frame=body"])
+    assert seq.status == "failed", seq.reason
+    assert "with ground_truth_frame=camera trial 0 aligns" in seq.reason
+    assert "--dataset-set ground_truth_frame=camera" in seq.reason
+
+
+def test_tartanair_axes_need_no_guard():
+    """TartanAir's NED -> camera reorder is a proper rotation of world and body: the rows read
+    either way give the same Sim(3)-aligned ATE for the same estimate."""
+    from autoloop.data.trajectory_io import ned_to_camera_frame
+    from autoloop.eval.metrics import ate
+    from autoloop.inference.trajectory import Trajectory
+
+    est = Trajectory.from_rows(np.arange(40.0), ned_to_camera_frame(_random_walk(40)))
+    ned = Trajectory.from_rows(np.arange(40.0), _random_walk(40, seed=1))
+    cam = Trajectory.from_rows(np.arange(40.0), ned_to_camera_frame(_random_walk(40, seed=1)))
+    assert ate(est.to_evo(), ned.to_evo()).rmse == pytest.approx(ate(est.to_evo(), cam.to_evo()).rmse, rel=1e-6)
+
+
+def _random_walk(n, seed=0):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    positions = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+    quats = Rotation.from_rotvec(rng.normal(scale=0.3, size=(n, 3))).as_quat()
+    return np.concatenate([positions, quats], axis=1)

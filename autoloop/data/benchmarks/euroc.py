@@ -58,6 +58,15 @@ class EurocConfig(EvalDatasetConfig):
     camera: str = "cam0"
     #: ground-truth folder under mav0/.
     ground_truth_folder: str = "state_groundtruth_estimate0"
+    #: the frame the ground truth is taken in: "camera" (the body/IMU pose moved to the camera
+    #: by the two T_BS, the imaged camera's path) or "body" (the state estimate as published,
+    #: the IMU's path, ~6.5 cm from cam0); the convention guard scores both
+    ground_truth_frame: str = "camera"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.ground_truth_frame not in ("camera", "body"):
+            raise ValueError(f"ground_truth_frame must be 'camera' or 'body', got {self.ground_truth_frame!r}")
 
 
 def read_sensor_yaml(path: Path) -> dict:
@@ -209,7 +218,8 @@ class EurocSequence(BenchmarkSequence):
         world_sensor = pose_rows_to_matrices(sensor_to_world)
         gt_yaml = folder / "sensor.yaml"
         sensor_to_body = read_sensor_yaml(gt_yaml).get("T_BS", np.eye(4)) if gt_yaml.is_file() else np.eye(4)
-        world_camera = world_sensor @ np.linalg.inv(sensor_to_body) @ self.camera_to_body()
+        world_body = world_sensor @ np.linalg.inv(sensor_to_body)
+        world_camera = world_body @ self.camera_to_body() if self.config.ground_truth_frame == "camera" else world_body
         return ns_to_seconds(stamps_ns), matrices_to_pose_rows(world_camera)
 
 
