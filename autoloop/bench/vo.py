@@ -54,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _sequence(frames: int, height: int, width: int, seed: int):
-    """Images (uint8 BGR, H×W×3), timestamps and full-resolution intrinsics of a generated run."""
+    """Images (uint8 BGR, H×W×3), timestamps, full-resolution intrinsics and the (N, 7)
+    camera-to-world truth of a generated run."""
     from autoloop.data.synthetic import SyntheticConfig, generate
     from autoloop.data.tartanair import TartanAirSequence
 
@@ -63,7 +64,8 @@ def _sequence(frames: int, height: int, width: int, seed: int):
                                                                  seed=seed))[0])
         images = [seq.load_image(i) for i in range(frames)]
         intrinsics = [float(v) for v in seq.intrinsics_tensor().reshape(-1)[:4]]
-    return images, [0.1 * i for i in range(frames)], intrinsics
+        truth = seq.camera_to_world_np.copy()
+    return images, [0.1 * i for i in range(frames)], intrinsics, truth
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> dict:
     cfg = load_config(VOConfig, args.config, overrides)
     dtype = resolve_precision(cfg.precision, device)
     net = load_model(args.weights) if args.weights else DPVONet()
-    images, stamps, intrinsics = _sequence(args.frames, args.height, args.width, args.seed)
+    images, stamps, intrinsics, _ = _sequence(args.frames, args.height, args.width, args.seed)
     rates_before = mm_rates(dtype)
 
     vo = VisualOdometry(net, cfg, intrinsics, device=device, seed=args.seed)

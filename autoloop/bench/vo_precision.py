@@ -46,8 +46,7 @@ def run(args: argparse.Namespace) -> dict:
     device = torch.device(args.device)
     overrides = [] if args.weights else ["motion_probe_thresh=0"]
     net = load_network(args.weights, seed=args.seed, device=device)
-    images, stamps, intrinsics = _sequence(args.frames, args.height, args.width, 0)
-    truth = _truth(args.frames, args.height, args.width)
+    images, stamps, intrinsics, truth = _sequence(args.frames, args.height, args.width, 0)
     result: dict = {"benchmark": "vo-precision", "device": str(device), "frames": args.frames,
                     "size": [args.height, args.width], "weights": args.weights or "random initial weights"}
     rows = {}
@@ -70,19 +69,6 @@ def run(args: argparse.Namespace) -> dict:
     result["ate_second_vs_first"] = _ate(ate, Trajectory, stamps, rows[second], rows[first])
     result["max_position_difference"] = float(np.abs(rows[second][:, :3] - rows[first][:, :3]).max())
     return result
-
-
-def _truth(frames: int, height: int, width: int) -> np.ndarray:
-    """Camera-to-world rows of the generated sequence (``_sequence``'s, seed 0)."""
-    import tempfile
-
-    from autoloop.data.synthetic import SyntheticConfig, generate
-    from autoloop.data.tartanair import TartanAirSequence
-
-    with tempfile.TemporaryDirectory() as folder:
-        seq = TartanAirSequence(generate(folder, SyntheticConfig(frames=frames, width=width, height=height,
-                                                                 seed=0))[0])
-        return seq.camera_to_world_np.copy()
 
 
 def _ate(ate, trajectory_cls, stamps, estimate: np.ndarray, reference: np.ndarray):
