@@ -23,6 +23,14 @@ from setuptools import find_packages, setup
 ROOT = os.path.dirname(os.path.abspath(__file__))
 
 
+def _version() -> str:
+    """``__version__`` from autoloop/version.py, read without importing the package."""
+    namespace: dict = {}
+    with open(os.path.join(ROOT, "autoloop", "version.py"), encoding="utf-8") as f:
+        exec(f.read(), namespace)
+    return namespace["__version__"]
+
+
 def _flag(name: str) -> bool:
     return os.environ.get(name, "0").lower() in ("1", "true", "yes", "on")
 
@@ -77,7 +85,7 @@ def get_cmdclass():
 
 setup(
     name="autoloop",
-    version="0.1.0",
+    version=_version(),
     description="Loop-closure-aware fine-tuning of DPVO with an RL-controlled loop-loss weight",
     license="MIT",
     # 3.10: the configs use `X | None` annotations, which typing.get_type_hints evaluates at load time

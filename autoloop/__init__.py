@@ -10,8 +10,7 @@ Nothing heavy happens at import: submodules (and the compiled extension) load on
 from __future__ import annotations
 
 from autoloop.utils.lazy import lazy_exports
-
-__version__ = "0.1.0"
+from autoloop.version import __version__
 
 # public name -> module that defines it (imported on first use)
 _LAZY = {

@@ -22,6 +22,8 @@ from typing import Any, Iterable, Mapping, TypeVar
 
 import yaml
 
+from autoloop.errors import AutoLoopError
+
 T = TypeVar("T")
 
 __all__ = ["ConfigError", "REPO_ROOT", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping",
@@ -44,7 +46,7 @@ def resolve_config_path(path: str | Path | None) -> Path | None:
 _UNION_ORIGINS = (typing.Union, types.UnionType)
 
 
-class ConfigError(ValueError):
+class ConfigError(AutoLoopError, ValueError):
     """A configuration value or key is invalid; the message names the key path and source."""
 
 

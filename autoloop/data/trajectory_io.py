@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from autoloop.errors import AutoLoopError
+
 __all__ = [
     "DatasetError",
     "TrajectoryFormatError",
@@ -60,7 +62,7 @@ _NED_TO_CAMERA_COLUMNS = (1, 2, 0, 4, 5, 3, 6)
 _CAMERA_TO_NED_COLUMNS = (2, 0, 1, 5, 3, 4, 6)
 
 
-class DatasetError(ValueError):
+class DatasetError(AutoLoopError, ValueError):
     """A dataset file or folder is missing or malformed; the message names it (and the line)."""
 
 

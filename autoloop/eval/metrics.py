@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from autoloop.errors import AutoLoopError
+
 __all__ = ["AteResult", "EvaluationFailure", "to_evo_trajectory", "ate", "ate_from_files", "evo_command"]
 
 
-class EvaluationFailure(RuntimeError):
+class EvaluationFailure(AutoLoopError, RuntimeError):
     """The trajectory cannot be scored (non-finite poses, no timestamps in common, too few poses)."""
 
 

@@ -26,9 +26,11 @@ from typing import Optional
 
 import numpy as np
 
+from autoloop.errors import AutoLoopError, Interrupted
 from autoloop.loops.config import LoopConfig, config_fingerprint
 from autoloop.loops.database import LoopDatabase, LoopDatabaseError
 from autoloop.loops.workers import CALIBRATION_KEY, Progress, run_processes, run_sequence
+from autoloop.version import __version__
 
 __all__ = ["ALGORITHM_VERSION", "LoopBuildError", "check_data", "main", "fit_codebook", "worker_threads"]
 
@@ -37,8 +39,12 @@ __all__ = ["ALGORITHM_VERSION", "LoopBuildError", "check_data", "main", "fit_cod
 ALGORITHM_VERSION = 2
 
 
-class LoopBuildError(RuntimeError):
+class LoopBuildError(AutoLoopError, RuntimeError):
     """The build stopped (bad input, failed sequence); the message says which file or sequence."""
+
+
+class LoopBuildInterrupted(LoopBuildError, Interrupted):
+    """The build stopped on Ctrl-C / SIGTERM; the sequences finished so far are in the database."""
 
 
 def worker_threads(workers: int) -> int:
@@ -48,7 +54,6 @@ def worker_threads(workers: int) -> int:
 
 
 def _build_meta(cfg: LoopConfig, descriptor_dim: int) -> dict:
-    import autoloop
     from autoloop.config import to_dict
     from autoloop.loops.evaluation import RECALL_DEFINITION
     from autoloop.loops.groundtruth import GT_LOOP_DEFINITION
@@ -57,7 +62,7 @@ def _build_meta(cfg: LoopConfig, descriptor_dim: int) -> dict:
         "config": json.dumps(to_dict(cfg), sort_keys=True),
         "config_fingerprint": config_fingerprint(cfg),
         "algorithm_version": str(ALGORITHM_VERSION),
-        "autoloop_version": getattr(autoloop, "__version__", "unknown"),
+        "autoloop_version": __version__,
         "descriptor": cfg.descriptor.backend,
         "descriptor_dim": str(descriptor_dim),
         "gt_loop_definition": GT_LOOP_DEFINITION,
@@ -330,7 +335,7 @@ def _run_all(todo, cfg: LoopConfig, state, out: Path, n_workers: int, skip_bad: 
             run_processes(jobs, n_workers, handle, lambda: stop is not None, out, bars, failures)
     except KeyboardInterrupt:
         bars.close()
-        raise LoopBuildError(f"interrupted: finished sequences are saved in {out}; run the same command "
+        raise LoopBuildInterrupted(f"interrupted: finished sequences are saved in {out}; run the same command "
                              "again to resume") from None
     bars.close()
     if stop is not None:

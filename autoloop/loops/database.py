@@ -46,6 +46,7 @@ from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
+from autoloop.errors import AutoLoopError
 from autoloop.loops.records import _JSON_COLUMNS, _PAIR_COLUMNS, _POSE, _SEQ_COLUMNS, LoopPair, SequenceRecord
 
 __all__ = ["SCHEMA_VERSION", "LoopDatabaseError", "LoopPair", "SequenceRecord", "LoopDatabase"]
@@ -73,7 +74,7 @@ CREATE TABLE IF NOT EXISTS bad_frames (sequence TEXT NOT NULL, frame INTEGER NOT
 """
 
 
-class LoopDatabaseError(RuntimeError):
+class LoopDatabaseError(AutoLoopError, RuntimeError):
     """The database file is missing, not a loop database, or incompatible (message says why)."""
 
 

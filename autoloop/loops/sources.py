@@ -19,12 +19,14 @@ from typing import Optional
 
 import numpy as np
 
+from autoloop.errors import AutoLoopError
+
 __all__ = ["BadFrameError", "LoopSequence", "discover_sequences"]
 
 IMAGE_DIR, DEPTH_DIR, POSE_FILE = "image_left", "depth_left", "pose_left.txt"
 
 
-class BadFrameError(RuntimeError):
+class BadFrameError(AutoLoopError, RuntimeError):
     """One frame's file is unreadable; ``path`` and ``frame`` say which."""
 
     def __init__(self, path: Path, frame: int, message: str):

@@ -40,6 +40,7 @@ import torch
 
 from autoloop.geometry import SE3
 from autoloop.losses.pose import alignment_scale
+from autoloop.sampling.loop_targets import loop_targets_in_clip_units
 
 __all__ = ["DEFAULT_DELTA", "huber", "loop_residuals", "loop_loss", "relative_poses", "loop_targets_in_clip_units",
            "clip_loop_loss"]
@@ -99,25 +100,6 @@ def relative_poses(world_to_camera: SE3, loop_pairs: torch.Tensor) -> SE3:
     """``T_ab = P_a P_b^-1`` for world-to-camera poses P (n,) and pairs (N, 2) -> SE3 (N,)."""
     a, b = loop_pairs[:, 0], loop_pairs[:, 1]
     return world_to_camera[a] * world_to_camera[b].inv()
-
-
-def loop_targets_in_clip_units(gt_rel: SE3, clip_scale: float | torch.Tensor) -> SE3:
-    """The loss targets of a clip's loop pairs: ``G_ab`` with its translation in clip units.
-
-    This is the one place where the database's metric ``G_ab`` is scaled: clips
-    (``autoloop.sampling.Clip``) keep ``G_ab`` metric together with their ``metric_to_clip``
-    factor, ``clip_loop_loss`` calls this, and ``Clip.loop_relative_gt`` shows its result.
-
-    Args:
-        gt_rel: SE3 (N,) ground-truth ``G_ab = C_a^-1 C_b`` in the database's metric units.
-        clip_scale: the factor the loader multiplied the clip's metric translations by.
-
-    Returns:
-        SE3 (N,) in clip units.
-    """
-    if isinstance(clip_scale, torch.Tensor):
-        clip_scale = clip_scale.to(gt_rel.data)
-    return gt_rel.scale(clip_scale)
 
 
 def _check_pairs(loop_pairs: torch.Tensor, n: int) -> torch.Tensor:

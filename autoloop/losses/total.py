@@ -7,11 +7,11 @@ from typing import Sequence
 
 import torch
 
-from autoloop.geometry import SE3
 from autoloop.losses.flow import flow_loss
 from autoloop.losses.loop import DEFAULT_DELTA, clip_loop_loss
 from autoloop.losses.pose import FIRST_POSE_ITERATION, pose_loss
 from autoloop.model.outputs import IterationOutput
+from autoloop.sampling.loop_targets import LoopTargets
 
 __all__ = ["FLOW_WEIGHT", "LOOP_ITERATIONS", "POSE_WEIGHT", "LoopTargets", "LossTerms", "total_loss"]
 
@@ -22,26 +22,6 @@ LOOP_ITERATIONS = ("final", "all")
 FLOW_WEIGHT = 0.1
 #: DPVO's weight of the pose loss
 POSE_WEIGHT = 10.0
-
-
-@dataclass(frozen=True)
-class LoopTargets:
-    """The loop pairs of one clip, as the sampler provides them.
-
-    Attributes:
-        pairs: (N, 2) integer clip-local frame indices (a, b); N may be 0.
-        gt_rel: SE3 (N,) ground-truth ``G_ab = C_a^-1 C_b`` (camera-to-world C), database units.
-        clip_scale: factor the loader multiplied the clip's translations by.
-    """
-
-    pairs: torch.Tensor
-    gt_rel: SE3
-    clip_scale: float | torch.Tensor
-
-    @classmethod
-    def empty(cls, device=None, dtype=torch.float32) -> "LoopTargets":
-        """No loop pairs (a clip sampled for plain VO)."""
-        return cls(torch.zeros(0, 2, dtype=torch.long, device=device), SE3.identity(0, device=device, dtype=dtype), 1.0)
 
 
 @dataclass(frozen=True)

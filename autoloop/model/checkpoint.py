@@ -26,6 +26,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from autoloop.errors import AutoLoopError
+
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
@@ -49,7 +51,7 @@ DDP_PREFIX = "module."
 IGNORED_KEY_PARTS = ("update.lmbda",)
 
 
-class CheckpointError(ValueError):
+class CheckpointError(AutoLoopError, ValueError):
     """A checkpoint cannot be read or does not fit the model; the message says why."""
 
 

@@ -8,7 +8,7 @@ augmented (:mod:`autoloop.sampling.augment`), and then normalised by
 
 Loop poses: a clip keeps the database's metric ``G_ab`` (:attr:`Clip.loop_relative_metric`)
 and its ``metric_to_clip``; the single conversion into clip units is
-:func:`autoloop.losses.loop.loop_targets_in_clip_units`, applied by the loss
+:func:`autoloop.sampling.loop_targets.loop_targets_in_clip_units`, applied by the loss
 (:meth:`Clip.loop_targets` hands both to it) — so the scale is applied exactly once.
 """
 
@@ -22,7 +22,7 @@ import torch
 
 from autoloop.data.tartanair import DEPTH_SCALE, DatasetError, TartanAirSequence
 from autoloop.geometry import SE3
-from autoloop.losses.loop import loop_targets_in_clip_units
+from autoloop.sampling.loop_targets import LoopTargets, loop_targets_in_clip_units
 from autoloop.sampling.config import AugmentConfig, DataError
 
 __all__ = ["Clip", "load_clip", "crop_to_multiple", "legacy_loop_clip_frames", "sample_loop_clip"]
@@ -75,10 +75,8 @@ class Clip:
         """SE3 (L,) ``G_ab`` in clip units (for inspection; the loss converts by itself)."""
         return loop_targets_in_clip_units(self.loop_relative_metric, self.metric_to_clip)
 
-    def loop_targets(self):
-        """``autoloop.losses.total.LoopTargets`` of this clip (metric ``G_ab`` + its clip scale)."""
-        from autoloop.losses.total import LoopTargets
-
+    def loop_targets(self) -> LoopTargets:
+        """The clip's :class:`LoopTargets` for the loss (metric ``G_ab`` + its clip scale)."""
         return LoopTargets(self.loop_pairs, self.loop_relative_metric, float(self.metric_to_clip))
 
     @property

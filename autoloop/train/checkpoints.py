@@ -20,6 +20,7 @@ from typing import Any, Mapping, Optional
 import numpy as np
 import torch
 
+from autoloop.errors import AutoLoopError
 from autoloop.model.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, normalize_state_dict_keys
 from autoloop.utils.io import atomic_torch_save
 
@@ -37,7 +38,7 @@ __all__ = [
 _NAME = re.compile(r"^step_(\d+)\.pt$")
 
 
-class ResumeError(RuntimeError):
+class ResumeError(AutoLoopError, RuntimeError):
     """A run cannot be resumed as asked; the message says what differs or is missing."""
 
 

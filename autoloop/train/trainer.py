@@ -90,8 +90,7 @@ def build_model(cfg: TrainConfig, device: torch.device) -> AutoLoopNet:
 
 def _loop_targets(clip: Any, device: torch.device) -> LoopTargets:
     """The clip's loop pairs as loss targets (``Clip.loop_targets``: metric G_ab and its clip scale)."""
-    targets = clip.loop_targets()
-    return LoopTargets(targets.pairs.to(device), targets.gt_rel.to(device), targets.clip_scale)
+    return clip.loop_targets().to(device)
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict:

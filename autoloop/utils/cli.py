@@ -24,6 +24,8 @@ import threading
 from pathlib import Path
 from typing import Callable, Iterable
 
+from autoloop.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, AutoLoopError
+
 __all__ = [
     "EXIT_OK",
     "EXIT_BAD_INPUT",
@@ -38,8 +40,6 @@ __all__ = [
 ]
 
 EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
 
 
 def limit_blas_threads(threads: int = 1) -> None:
@@ -86,16 +86,13 @@ def sigterm_as_interrupt() -> None:
 
 
 def input_errors() -> tuple[type[BaseException], ...]:
-    """The exception types that mean bad input (config, data, checkpoint), not a bug."""
-    from autoloop.config import ConfigError
-    from autoloop.data.trajectory_io import DatasetError
-
-    # CheckpointError and the loop database's errors are ValueErrors too
-    return (ConfigError, DatasetError, FileNotFoundError, ValueError)
+    """The exception types that mean bad input, not a bug: the package's own errors (every one
+    derives from :class:`autoloop.errors.AutoLoopError`), a missing file, a rejected value."""
+    return (AutoLoopError, FileNotFoundError, ValueError)
 
 
 def run_cli(body: Callable[[], int | None], *, backend: bool = True, extra_errors: Iterable[type] = (),
-            interrupted_message: str | None = None) -> int:
+            interrupted_message: str | None = None, prog: str | None = None) -> int:
     """Run a script's body with the shared conventions; returns the exit status.
 
     Args:
@@ -103,21 +100,24 @@ def run_cli(body: Callable[[], int | None], *, backend: bool = True, extra_error
         backend: print the backend line first (every script does).
         extra_errors: more exception types to report as bad input.
         interrupted_message: printed on Ctrl-C / SIGTERM (default: ``interrupted``).
+        prog: prefix of the printed lines (``finetune: error: ...``); none by default.
 
     Returns:
         0 on success (or what ``body`` returned), 2 after an input error (one ``error: ...`` line on
-        stderr), 130 when interrupted.
+        stderr; an :class:`~autoloop.errors.AutoLoopError` exits with its ``exit_status``), 130 when
+        interrupted.
     """
     sigterm_as_interrupt()
     if backend:
         print_backend()
     errors = input_errors() + tuple(extra_errors)
+    prefix = f"{prog}: " if prog else ""
     try:
         status = body()
     except KeyboardInterrupt:
-        print(interrupted_message or "interrupted", file=sys.stderr)
+        print(prefix + (interrupted_message or "interrupted"), file=sys.stderr)
         return EXIT_INTERRUPTED
     except errors as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_INTERRUPTED if "interrupted" in str(err) else EXIT_BAD_INPUT
+        print(f"{prefix}error: {err}", file=sys.stderr)
+        return getattr(err, "exit_status", EXIT_BAD_INPUT)
     return EXIT_OK if status is None else int(status)
