@@ -96,7 +96,7 @@ def _frame_indices(seq, stride: int, max_frames: int | None) -> list[int]:
 
 def _build_oracle(seq, indices: list[int], max_diff: float):
     """The ground-truth update for the frames ``indices`` (track-call order)."""
-    from autoloop.eval.oracle import oracle_for_sequence
+    from autoloop.inference.sequence_oracle import oracle_for_sequence
 
     return oracle_for_sequence(seq, indices, max_diff)
 
@@ -104,14 +104,14 @@ def _build_oracle(seq, indices: list[int], max_diff: float):
 def _run_baseline(config: EvalConfig, vo_cfg, seq, indices, max_diff: float, traj_path: Path):
     """The trajectory of ``config.baseline`` over the frames ``indices`` (no network, no timing)."""
     from autoloop.eval.baselines import constant_velocity
-    from autoloop.eval.oracle import _nearest_rows
+    from autoloop.inference.sequence_oracle import nearest_rows
     from autoloop.inference.trajectory import Trajectory
 
     frames = seq.frames(1)
     stamps = np.array([frames[i][0] for i in indices], dtype=np.float64)
     gt_stamps, gt_pose = seq.ground_truth()
     names = [frames[i][1].stem for i in indices]
-    start = _nearest_rows(stamps[: vo_cfg.init_frames], np.asarray(gt_stamps, dtype=np.float64),
+    start = nearest_rows(stamps[: vo_cfg.init_frames], np.asarray(gt_stamps, dtype=np.float64),
                           gt_pose.data.detach().cpu().double().numpy(), max_diff, names)
     rows = constant_velocity(stamps, start, len(indices))
     Trajectory.from_rows(stamps, rows).to_tum(traj_path)

@@ -208,14 +208,15 @@ def _oracle(cfg: RunVOConfig, source: FrameSource, preprocessor):
     # the oracle moves patches as the pixels truly move: with the sequence's own camera (the
     # generator's oracle_intrinsics.txt, else intrinsics.txt / TartanAir's default), so a wrong
     # --calib shows up as a bad ATE instead of being agreed with
-    from autoloop.eval.oracle import INTRINSICS_FILE, true_camera_oracle_class
+    from autoloop.data.synthetic.truth import INTRINSICS_FILE
+    from autoloop.inference.sequence_oracle import TrueCameraOracle
 
     truth_file = Path(cfg.images) / INTRINSICS_FILE
     if truth_file.is_file():
         true_k = [float(v) for v in truth_file.read_text().split()][:4]
     else:
         true_k = list(seq.intrinsics)
-    oracle = true_camera_oracle_class()(depths=torch.from_numpy(depths), camera_to_world=poses,
+    oracle = TrueCameraOracle(depths=torch.from_numpy(depths), camera_to_world=poses,
                                         intrinsics=torch.as_tensor(true_k, dtype=torch.float32))
     return oracle, seq, rows
 

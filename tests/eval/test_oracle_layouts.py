@@ -23,7 +23,7 @@ import pytest
 from autoloop.data.synthetic.config import SyntheticConfig
 from autoloop.data.synthetic.writer import generate_sequence, plan_scene
 from autoloop.eval import EvalConfig, main as eval_main
-from autoloop.eval.oracle import INTRINSICS_FILE, POSES_FILE, truth_folder
+from autoloop.data.synthetic.truth import INTRINSICS_FILE, POSES_FILE, truth_folder
 
 LAYOUTS = ("kitti", "euroc", "tum", "icl-nuim", "tartanair")
 # (frames rendered, metres per frame): 60 tracked frames moving 0.2 m each after the protocol's stride
@@ -126,7 +126,7 @@ def test_truth_files_and_generator_metadata_agree(layouts, tmp_path):
     """Both sources of the renderer truth give the same poses and intrinsics for every frame, and
     the files hold the scene the generator planned."""
     from autoloop.data.benchmarks import get_dataset
-    from autoloop.eval.oracle import oracle_truth
+    from autoloop.inference.sequence_oracle import oracle_truth
 
     root, folder, name, extent = layouts["tum"][:4]
     seq = get_dataset("tum", root).sequence(name)

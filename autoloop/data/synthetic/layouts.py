@@ -337,9 +337,9 @@ def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, 
 
 def write_renderer_truth(folder: Path, stems: list[str], camera_to_world: np.ndarray, intrinsics) -> None:
     """The rendered poses by image name and the pinhole intrinsics, in the format of
-    :func:`autoloop.eval.oracle.write_oracle_truth` (the oracle reads its truth from here, not
-    through the reader under test)."""
-    from autoloop.eval.oracle import write_oracle_truth
+    :func:`autoloop.data.synthetic.truth.write_oracle_truth` (the oracle reads its truth from here,
+    not through the reader under test)."""
+    from autoloop.data.synthetic.truth import write_oracle_truth
 
     write_oracle_truth(folder, stems, camera_to_world, tuple(float(v) for v in intrinsics))
 

@@ -43,12 +43,14 @@ from autoloop.data.synthetic.layouts import (
 )
 from autoloop.data.synthetic.paths import fit_trajectory, generate_path
 from autoloop.data.synthetic.render import Renderer
+from autoloop.data.synthetic.truth import depth_stems
 from autoloop.data.synthetic.textures import TextureAtlas, build_atlas, faces_worth_tiling
 from autoloop.data.synthetic.world import FaceTable, World, build_world
 from autoloop.data.tartanair import scaled_intrinsics
 from autoloop.data.trajectory_io import DatasetError, format_tartanair_rows, read_trajectory
 
-__all__ = ["Scene", "plan_scene", "sequence_name", "generate_sequence", "generate", "main"]
+__all__ = ["Scene", "plan_scene", "sequence_name", "generate_sequence", "generate", "main",
+           "renderer_truth_from_metadata", "META_FILE"]
 
 GENERATOR_VERSION = 1
 META_FILE = "synthetic.yaml"
@@ -274,3 +276,30 @@ def main(cfg: SyntheticConfig, out_dir: str | Path, progress: bool = True) -> li
     for path in paths:
         print(path)
     return paths
+
+
+def renderer_truth_from_metadata(sequence_folder: Path, depth_folder: str):
+    """``({image stem: (7,) pose}, [fx, fy, cx, cy])`` re-planned from the generator's ``synthetic.yaml``.
+
+    The generator records its config and sequence index; planning the scene again (no rendering)
+    gives the exact rendered camera poses and intrinsics. Frames are matched to image names by the
+    numeric order of the depth files (``<image stem>.npy``; TartanAir layout ``depth_left/<stem>_depth.npy``),
+    the order they were rendered in. None when the folder has no such metadata.
+    """
+    meta_path = Path(sequence_folder) / META_FILE
+    if not meta_path.is_file():
+        return None
+    from autoloop.config import from_dict
+
+    try:
+        meta = yaml.safe_load(meta_path.read_text())
+        cfg = from_dict(SyntheticConfig, meta["config"], source=str(meta_path))
+        index = int(meta["index"])
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        raise DatasetError(f"{meta_path}: not a generator metadata file ({err})") from err
+    stems = depth_stems(sequence_folder, depth_folder)
+    scene = plan_scene(cfg, index)
+    if len(stems) != len(scene.camera_to_world):
+        raise DatasetError(f"{sequence_folder}: {len(stems)} depth maps but the generator rendered "
+                           f"{len(scene.camera_to_world)} frames ({meta_path})")
+    return dict(zip(stems, np.asarray(scene.camera_to_world, dtype=np.float64))), [float(v) for v in scene.intrinsics]
