@@ -1,86 +1,10 @@
 #!/usr/bin/env python
-"""Evaluate VO on a benchmark in its own layout: ATE (evo, Sim(3)), median of trials, FPS, paper tables.
-
-    python scripts/eval.py --dataset kitti --root data/kitti/dataset --weights dpvo.pth
-    python scripts/eval.py --dataset euroc --root data/euroc --weights dpvo.pth --trials 5 --out runs/euroc
-    python scripts/eval.py --dataset tum --root data/tum --weights dpvo.pth --sequences rgbd_dataset_freiburg1_xyz
-    python scripts/eval.py --dataset tartanair --root data/tartanair_test --split test --weights dpvo.pth
-    python scripts/eval.py --dataset tartanair --root data/synthetic --sequences room_loop_000 --oracle --trials 1
-    python scripts/eval.py --dataset tartanair --root data/heldout --baseline constant-velocity --trials 1
-
-Writes into --out: per-sequence trajectories (TUM, one per trial), results.json, results.csv,
-results.md (the paper's table with DPVO's and AutoLoop's published numbers) and top-view PNGs.
-Rerunning the same command resumes: finished trials are kept, failed ones retried.
-Without --weights the network has random weights and the numbers are meaningless.
-Exit status: 0 all sequences scored, 1 some sequence failed, 2 bad input, 130 interrupted.
-"""
-
-from __future__ import annotations
+"""Evaluate VO on a benchmark (ATE, median of trials, FPS, the paper's tables):
+``python scripts/eval.py --help`` (autoloop/apps/evaluate.py)."""
 
 import sys
-from pathlib import Path
 
-
-def build_parser():
-    from autoloop.utils.cli import make_parser
-
-    p = make_parser(__doc__)
-    p.add_argument("--dataset", required=True, choices=["kitti", "euroc", "tum", "icl-nuim", "tartanair"])
-    p.add_argument("--root", type=Path, required=True, help="the benchmark's root folder (see README: layouts)")
-    p.add_argument("--weights", type=Path, default=None, help="checkpoint (dpvo.pth or AutoLoop's); "
-                                                              "omitted = random weights")
-    p.add_argument("--sequences", nargs="+", default=[], help="sequence names (default: the dataset config's)")
-    p.add_argument("--trials", type=int, default=5, help="VO runs per sequence; ATE = their median (default 5)")
-    p.add_argument("--seed", type=int, default=1234, help="trial k runs with seed + k (default 1234)")
-    p.add_argument("--config", type=Path, default=Path("configs/vo/default.yaml"), help="VO config YAML")
-    p.add_argument("--set", dest="vo_overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="VO config override, e.g. --set patches_per_frame=48 (repeatable)")
-    p.add_argument("--dataset-config", type=Path, default=None,
-                   help="dataset protocol YAML (default: configs/eval/<dataset>.yaml)")
-    p.add_argument("--dataset-set", dest="dataset_overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="dataset config override (repeatable)")
-    p.add_argument("--split", choices=["validation", "test"], default=None,
-                   help="tartanair: DPVO's 32 validation trajectories (default) or the ECCV 2020 mono test split")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/eval/<dataset>)")
-    p.add_argument("--oracle", action="store_true", help="ground-truth oracle update (generated data with depth)")
-    p.add_argument("--baseline", choices=["constant-velocity"], default=None,
-                   help="score a baseline instead of the network: constant-velocity = the motion model alone, "
-                        "started from the first 8 frames' ground-truth poses (autoloop/eval/baselines.py)")
-    p.add_argument("--stride", type=int, default=None, help="frame stride (default: the dataset's protocol)")
-    p.add_argument("--max-frames", type=int, default=None, help="only the first N frames of each sequence")
-    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
-    p.add_argument("--no-resume", action="store_true", help="rerun trials whose files exist")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    return p
-
-
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    from autoloop.utils.cli import run_cli
-
-    def body() -> int:
-        from autoloop.eval import EvalConfig, main as eval_main
-
-        dataset_overrides = list(args.dataset_overrides)
-        if args.split is not None:
-            if args.dataset != "tartanair":
-                raise ValueError("--split applies to --dataset tartanair only")
-            dataset_overrides.append(f"split={args.split}")
-        config = EvalConfig(
-            dataset=args.dataset, root=args.root, out=args.out or Path("runs/eval") / args.dataset,
-            weights=args.weights, sequences=list(args.sequences), trials=args.trials, seed=args.seed,
-            vo_config=args.config, vo_overrides=list(args.vo_overrides), dataset_config=args.dataset_config,
-            dataset_overrides=dataset_overrides, stride=args.stride, oracle=args.oracle,
-            baseline=args.baseline, device=args.device, max_frames=args.max_frames, plots=not args.no_plots,
-            resume=not args.no_resume,
-            progress=not args.no_progress)
-        run = eval_main(config)
-        return 1 if any(s.status != "ok" for s in run.sequences) else 0
-
-    return run_cli(body, interrupted_message="interrupted: finished trials are saved; rerun the same command "
-                                             "to resume")
-
+from autoloop.apps.evaluate import cli as main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -15,7 +15,7 @@ import sys
 # tiny-config step ~10x slower here (set before torch loads its OpenMP runtime)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from autoloop.train.cli import cli  # noqa: E402
+from autoloop.apps.finetune import cli  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(cli())

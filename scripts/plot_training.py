@@ -1,13 +1,10 @@
 #!/usr/bin/env python
-"""Plot a fine-tuning run: ``python scripts/plot_training.py RUN_DIR [--out FILE.png] [--smooth N]``.
-
-Writes the loss curves and w_loop over the steps (default ``RUN_DIR/training.png``); a thin
-wrapper over ``autoloop.train.plot.main``.
-"""
+"""Plot a fine-tuning run: ``python scripts/plot_training.py RUN_DIR [--out FILE.png] [--smooth N]``
+(autoloop/apps/plot_training.py)."""
 
 import sys
 
-from autoloop.train.plot import main
+from autoloop.apps.plot_training import cli as main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -14,10 +14,14 @@ measured one, wall time) and ``ablation.png`` (box plots).
 
     python scripts/ablate.py --weights weights/dpvo_synthetic.pth --data-root data/revisit \\
         --loops data/revisit_loops.db --heldout data/heldout --out runs/ablation --seeds 0 1 2 3 4
+    python scripts/ablate.py ... --seeds 0 1 --arms ddpg none --steps 30     # a smaller rerun
+
+Exit status: 0 done, 2 bad input, 130 interrupted.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import time
@@ -27,7 +31,9 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["ARMS", "AblationConfig", "main"]
+from autoloop.utils.cli import make_parser, run_cli
+
+__all__ = ["ARMS", "AblationConfig", "main", "build_parser", "cli"]
 
 #: arm -> curriculum overrides (configs/curriculum.yaml keys); w0 = 0.1, wF = 1 unless set
 ARMS = {
@@ -207,3 +213,40 @@ def plot(rows: list[dict], arms: list[str], path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = make_parser(__doc__)
+    p.add_argument("--weights", type=Path, required=True, help="checkpoint every arm starts from")
+    p.add_argument("--data-root", type=Path, required=True, help="training scenes with revisits")
+    p.add_argument("--loops", type=Path, required=True, help="their loop database")
+    p.add_argument("--heldout", type=Path, required=True, help="held-out scenes (TartanAir layout)")
+    p.add_argument("--sequences", nargs="*", default=[], help="held-out sequence names (default: all)")
+    p.add_argument("--out", type=Path, default=Path("runs/ablation"))
+    p.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    p.add_argument("--steps", type=int, default=60, help="fine-tuning steps per run")
+    p.add_argument("--train-config", type=Path, default=Path("configs/finetune_tiny.yaml"))
+    p.add_argument("--train-set", dest="train_overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--vo-config", type=Path, default=Path("configs/vo/synthetic.yaml"))
+    p.add_argument("--vo-set", dest="vo_overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--trials", type=int, default=1, help="VO runs per held-out sequence (median)")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--revisit-min-gap", type=int, default=50, help="frames between the two views of a revisit")
+    return p
+
+
+def cli(argv=None) -> int:
+    """``scripts/ablate.py``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+
+    def body() -> int:
+        main(AblationConfig(weights=args.weights, data_root=args.data_root, loops_db=args.loops,
+                              heldout_root=args.heldout, out=args.out, heldout_sequences=list(args.sequences),
+                              arms=list(args.arms), seeds=list(args.seeds), train_config=args.train_config,
+                              train_overrides=list(args.train_overrides), steps=args.steps,
+                              vo_config=args.vo_config, vo_overrides=list(args.vo_overrides), trials=args.trials,
+                              max_frames=args.max_frames, revisit_min_gap=args.revisit_min_gap))
+        return 0
+
+    return run_cli(body)

@@ -16,7 +16,7 @@ from autoloop.testing import load_module
 from autoloop.data.synthetic.config import SyntheticConfig
 from autoloop.data.synthetic.writer import generate_sequence
 from autoloop.data.trajectory_io import DatasetError, write_tum
-from autoloop.inference.run_vo import timestamps_from_names
+from autoloop.data.frame_source import timestamps_from_names
 
 REPO = Path(__file__).resolve().parents[2]
 EVO_APE = Path(sys.executable).with_name("evo_ape")

@@ -22,7 +22,7 @@ def smoke_run(train_data, tmp_path_factory):
 
 def test_smoke_run_writes_every_output(smoke_run):
     out, result = smoke_run
-    assert "autoloop backend:" in result.stdout  # the backend line at start
+    assert "autoloop backend:" in result.stderr  # the backend line at start (stderr, as every script)
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records] == [0, 1, 2]
     for r in records:
@@ -97,7 +97,7 @@ def test_saved_model_loads_strictly_in_dpvo_layout(smoke_run, fixtures_dir):
 
 
 def test_plot_training_writes_png(smoke_run, tmp_path):
-    from autoloop.train.plot import main as plot_main  # scripts/plot_training.py is this main
+    from autoloop.apps.plot_training import cli as plot_main  # scripts/plot_training.py is this cli
 
     out, _ = smoke_run
     png = tmp_path / "curves.png"
@@ -133,7 +133,7 @@ def test_no_starting_weights_is_refused_with_one_line(train_data, tmp_path):
     out = tmp_path / "run"
     result = run_finetune(train_data, out, sets=["weights=null"], check=False)
     assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("autoloop backend:")]
     assert lines == ["finetune: error: no starting weights: pass --weights FILE (dpvo.pth or an AutoLoop "
                      "checkpoint) or --from-scratch (config: weights: scratch)"]
     assert not out.exists()

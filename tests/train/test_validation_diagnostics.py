@@ -118,7 +118,7 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
 
 def test_plot_training_draws_the_validation(tmp_path):
     """plot_training.py adds the validation ATE panel when the run has validation.jsonl."""
-    from autoloop.train.plot import plot_run
+    from autoloop.apps.plot_training import plot_run
 
     run = tmp_path / "run"
     run.mkdir()

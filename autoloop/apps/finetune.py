@@ -1,6 +1,9 @@
-"""Command line of ``scripts/finetune.py`` (and ``torchrun ... scripts/finetune.py``).
+"""``scripts/finetune.py`` (and ``torchrun ... scripts/finetune.py``): the trainer's command line.
 
-Exit status: 0 done, 2 bad config / data / refused resume (the message says why), 130 interrupted.
+Builds the :class:`~autoloop.train.config.TrainConfig` from the YAML file and the flags, the
+evaluation-backed validator when ``validation.every`` asks for one, and runs
+:func:`autoloop.train.run.main`. Exit status: 0 done, 2 bad config / data / refused resume (the
+message says why), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -8,9 +11,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import signal
-import sys
 from pathlib import Path
+
+from autoloop.utils.cli import run_cli
 
 __all__ = ["build_parser", "cli"]
 
@@ -80,33 +83,15 @@ def _validator(cfg):
     return Validator(cfg.validation, cfg.out, cfg.data_roots, cfg.model.device)
 
 
-def _terminate_like_ctrl_c(signum, frame):
-    raise KeyboardInterrupt
-
-
 def cli(argv=None) -> int:
+    """``scripts/finetune.py``; returns the exit status (rank 0 alone prints the backend line)."""
     args = build_parser().parse_args(argv)
-    from autoloop.config import ConfigError
-    from autoloop.model.checkpoint import CheckpointError
-    from autoloop.train.checkpoints import ResumeError
-    from autoloop.sampling import DataError
-    from autoloop.train.run import main
 
-    if int(os.environ.get("RANK", "0")) == 0:
-        from autoloop.ops._backend import format_backend_info
+    def body() -> None:
+        from autoloop.train.run import main
 
-        print(format_backend_info(), flush=True)
-    signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
-    try:
         cfg = _config_from_args(args)
         main(cfg, resume=args.resume, time_limit_minutes=args.time_limit, validator=_validator(cfg))
-    except (ConfigError, DataError, ResumeError, CheckpointError, FileNotFoundError) as err:
-        print(f"finetune: error: {err}", file=sys.stderr)
-        return 2
-    except ValueError as err:  # a dataclass check on a command-line value
-        print(f"finetune: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("finetune: interrupted; rerun with --resume to continue from the last checkpoint", file=sys.stderr)
-        return 130
-    return 0
+
+    return run_cli(body, backend=int(os.environ.get("RANK", "0")) == 0, prog="finetune",
+                   interrupted_message="interrupted; rerun with --resume to continue from the last checkpoint")

@@ -1,4 +1,6 @@
-"""The end-to-end demo behind ``make demo``: the whole AutoLoop chain on the built-in data.
+"""``scripts/demo.py`` (what ``make demo`` runs): the whole AutoLoop chain on the built-in data.
+
+    python scripts/demo.py --out demo_out [--frames 240] [--train-steps 12] [--trials 1] [--weights dpvo.pth]
 
 1. render synthetic scenes in TartanAir's layout: training scenes with revisits, and held-out
    scenes that training never sees — ``autoloop.data.synthetic``;
@@ -28,8 +30,9 @@ from pathlib import Path
 from typing import Optional
 
 from autoloop.config import REPO_ROOT
+from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["DemoConfig", "main"]
+__all__ = ["DemoConfig", "main", "parse_config", "cli"]
 
 
 #: training scenes (revisiting paths, so the loop database has pairs) and held-out scenes
@@ -176,10 +179,9 @@ The same chain with DPVO's checkpoint and real TartanAir:
 
 
 def main(cfg: DemoConfig) -> dict:
-    from autoloop.ops._backend import format_backend_info
+    """Run every stage (each resumes); returns the summary printed at the end."""
     from autoloop.utils.io import atomic_write_text
 
-    print(format_backend_info(), flush=True)
     cfg.out.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
     t0 = time.perf_counter()
@@ -199,7 +201,7 @@ def main(cfg: DemoConfig) -> dict:
     if cfg.train_steps > 0:
         _banner(f"3/5 fine-tuning ({cfg.train_steps} steps of configs/finetune_tiny.yaml)")
         finetuned = finetune(cfg, train_root, db_path, start)
-        from autoloop.train.plot import plot_run
+        from autoloop.apps.plot_training import plot_run
 
         print(f"training curves: {plot_run(cfg.out / 'finetune', smooth=3)}")
 
@@ -225,3 +227,28 @@ def main(cfg: DemoConfig) -> dict:
     print(GUIDE.format(out=cfg.out))
     print(json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def parse_config(argv=None) -> DemoConfig:
+    """The :class:`DemoConfig` of a ``scripts/demo.py`` command line."""
+    d = DemoConfig()
+    p = make_parser(__doc__)
+    p.add_argument("--out", type=Path, default=d.out, help="output folder (default demo_out)")
+    p.add_argument("--frames", type=int, default=d.frames, help="frames per training scene")
+    p.add_argument("--heldout-frames", type=int, default=d.heldout_frames, help="frames per held-out scene")
+    p.add_argument("--width", type=int, default=d.width)
+    p.add_argument("--height", type=int, default=d.height)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--train-steps", type=int, default=d.train_steps, help="fine-tuning steps (0 skips)")
+    p.add_argument("--trials", type=int, default=d.eval_trials, help="VO runs per held-out scene")
+    p.add_argument("--weights", type=Path, default=None, help="DPVO/AutoLoop checkpoint to start from")
+    a = p.parse_args(argv)
+    return DemoConfig(out=a.out, frames=a.frames, heldout_frames=a.heldout_frames, width=a.width,
+                      height=a.height, seed=a.seed, train_steps=a.train_steps, eval_trials=a.trials,
+                      weights=a.weights)
+
+
+def cli(argv=None) -> int:
+    """``scripts/demo.py``; returns the exit status."""
+    config = parse_config(argv)
+    return run_cli(lambda: main(config) and None)

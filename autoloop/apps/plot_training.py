@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from autoloop.train.metrics import read_jsonl, read_metrics
+from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["plot_run", "main"]
+__all__ = ["plot_run", "build_parser", "cli"]
 
 
 def _series(records, key):
@@ -128,19 +129,15 @@ def _plot_validations(axis, validations: list[dict]) -> None:
     axis.legend(loc="upper right", fontsize=7, ncol=2)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description="Plot the loss curves and w_loop of a fine-tuning run.")
+def build_parser() -> argparse.ArgumentParser:
+    p = make_parser(__doc__)
     p.add_argument("run_dir", type=Path, help="run folder holding metrics.jsonl")
     p.add_argument("--out", type=Path, default=None, help="PNG path (default RUN_DIR/training.png)")
     p.add_argument("--smooth", type=int, default=20, help="moving-average window in steps (default 20)")
-    args = p.parse_args(argv)
-    from autoloop.utils.cli import print_backend
+    return p
 
-    print_backend()
-    try:
-        path = plot_run(args.run_dir, args.out, args.smooth)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"plot_training: error: {err}")
-        return 2
-    print(path)
-    return 0
+
+def cli(argv=None) -> int:
+    """``scripts/plot_training.py``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    return run_cli(lambda: print(plot_run(args.run_dir, args.out, args.smooth)), prog="plot_training")
