@@ -59,7 +59,7 @@ def test_clip_units_follow_dpvo(sequence):
 
 
 def test_demo_sampler_gives_a_loop_clip_in_clip_units(sequence):
-    from autoloop.loops.database import LoopPair
+    from autoloop.loops.store.database import LoopPair
 
     T_a, T_b = _matrix(sequence.camera_to_world_np[2]), _matrix(sequence.camera_to_world_np[14])
     rel = np.linalg.inv(T_a) @ T_b

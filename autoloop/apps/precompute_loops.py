@@ -7,6 +7,11 @@
     python scripts/precompute_loops.py --out loops.db --export pairs.csv
     python scripts/precompute_loops.py --root DATA --out loops.db --config configs/loops_paper.yaml
                                                     # the paper's plain cosine >= 0.75, no overlap filter
+Beyond one process (README: "The loop database on a cluster"):
+    torchrun --nproc_per_node 2 scripts/precompute_loops.py --root DATA --out loops.db --distributed
+    python scripts/precompute_loops.py --root DATA --out codebook.db --fit-codebook-only
+    python scripts/precompute_loops.py --root DATA --out part3.db --shard 3/8 --codebook codebook.db
+    python scripts/precompute_loops.py --merge part*.db --out loops.db
 
 Rerunning the same command resumes an interrupted build (finished sequences are kept); a
 database built from other data (sequence missing, frame count or intrinsics.txt changed) is
@@ -55,11 +60,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", type=Path, default=None, metavar="FILE",
                    help="export the pairs of --out to FILE (.csv or .json) and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parts = p.add_argument_group("building in parts (autoloop/loops/shards.py, autoloop/loops/distributed.py)")
+    parts.add_argument("--shard", default=None, metavar="K/N",
+                       help="build only shard K of N of the sequences (balanced by frames) into --out")
+    parts.add_argument("--codebook", type=Path, default=None, metavar="FILE",
+                       help="take codebook and calibration from this loop database (same config) instead of fitting")
+    parts.add_argument("--fit-codebook-only", action="store_true",
+                       help="fit codebook and calibration over the whole dataset into --out, and stop")
+    parts.add_argument("--distributed", action="store_true",
+                       help="under torchrun: rank r builds shard r/W, rank 0 merges them into --out")
+    parts.add_argument("--merge", type=Path, nargs="+", default=None, metavar="DB",
+                       help="merge these databases (parts of one build) into --out")
     return p
 
 
 def _existing_database(path: Path) -> Path:
-    from autoloop.loops.database import LoopDatabaseError
+    from autoloop.loops.store.database import LoopDatabaseError
 
     if not path.is_file():
         raise LoopDatabaseError(f"{path}: loop database not found (pass --root DATA to build it)")
@@ -68,13 +84,14 @@ def _existing_database(path: Path) -> Path:
 
 def export_pairs(db_path: Path, out: Path) -> None:
     """Write the pairs of ``db_path`` to ``out`` (``.csv`` or ``.json``)."""
-    from autoloop.loops.database import LoopDatabase
+    from autoloop.loops.store.database import LoopDatabase
+    from autoloop.loops.store.export import export_csv, export_json
 
     suffix = out.suffix.lower()
     if suffix not in (".csv", ".json"):
         raise ValueError(f"--export {out}: expected a .csv or .json file name")
     with LoopDatabase.open(_existing_database(db_path)) as db:
-        (db.export_csv if suffix == ".csv" else db.export_json)(out)
+        (export_csv if suffix == ".csv" else export_json)(db, out)
         print(f"exported {len(db)} pairs to {out}")
 
 
@@ -100,14 +117,43 @@ def loop_config(args: argparse.Namespace):
 
 def _build(args: argparse.Namespace) -> int:
     from autoloop.loops.build import main as build_main
-    from autoloop.loops.database import LoopDatabase
 
     if args.resume and not args.out.exists():
         raise ValueError(f"--resume: {args.out} does not exist (drop --resume to create it)")
     # the report follows every build (what --report asks for, also on a new --out)
     out = build_main(loop_config(args), args.root, args.out, workers=args.workers, sequences=args.sequences,
                      skip_bad=args.skip_bad, force=args.force, gt_filter=args.gt_filter,
-                     progress=not args.no_progress, report=True)
+                     progress=not args.no_progress, report=True, codebook=args.codebook)
+    return _done(out)
+
+
+def _build_in_parts(args: argparse.Namespace) -> int:
+    """--fit-codebook-only, --shard or --distributed (a build that is one of several parts)."""
+    from autoloop.loops.build import main as build_main, write_codebook
+    from autoloop.loops.shards import parse_shard
+
+    cfg = loop_config(args)
+    if args.fit_codebook_only:
+        write_codebook(cfg, args.root, args.out, sequences=args.sequences, skip_bad=args.skip_bad, force=args.force)
+        print(f"codebook and calibration -> {args.out} (pass it to the parts with --codebook {args.out})")
+        return 0
+    if args.distributed:
+        from autoloop.loops.distributed import build_distributed
+
+        out = build_distributed(cfg, args.root, args.out, workers=args.workers, sequences=args.sequences,
+                                skip_bad=args.skip_bad, force=args.force, gt_filter=args.gt_filter,
+                                progress=not args.no_progress, codebook=args.codebook)
+        return _done(out) if out is not None else 0
+    out = build_main(cfg, args.root, args.out, workers=args.workers, sequences=args.sequences,
+                     skip_bad=args.skip_bad, force=args.force, gt_filter=args.gt_filter,
+                     progress=not args.no_progress, report=False, shard=parse_shard(args.shard),
+                     codebook=args.codebook)
+    return _done(out)
+
+
+def _done(out: Path) -> int:
+    from autoloop.loops.store.database import LoopDatabase
+
     with LoopDatabase.open(out) as db:
         summary = db.summary()
     print(f"done: {summary['sequences_done']} sequences, {summary['pairs']} pairs -> {out}")
@@ -115,11 +161,21 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.merge:
+        from autoloop.loops.store.merge import merge_databases
+        from autoloop.loops.store.report import print_report
+
+        print_report(merge_databases(args.merge, args.out))
+        return 0
+    if (args.shard or args.codebook or args.fit_codebook_only or args.distributed) and args.root is None:
+        raise ValueError("--root DATA is required with --shard, --codebook, --fit-codebook-only and --distributed")
+    if args.shard or args.fit_codebook_only or args.distributed:
+        return _build_in_parts(args)
     if args.export or (args.report and args.root is None):
         if args.export:
             export_pairs(args.out, args.export)
         if args.report:
-            from autoloop.loops.report import print_report
+            from autoloop.loops.store.report import print_report
 
             print_report(_existing_database(args.out))
         return 0

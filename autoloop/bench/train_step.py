@@ -44,6 +44,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from autoloop.geometry import SE3
+from autoloop.losses import FLOW_WEIGHT, flow_loss as losses_flow_loss
 
 #: AutoLoop paper, FLOPs per training iteration.
 PAPER_FORWARD = 7.68e11
@@ -98,13 +99,8 @@ def synthetic_clip(frames: int, height: int, width: int, seed: int, device) -> d
 
 
 def flow_loss(outputs) -> torch.Tensor:
-    """DPVO's flow term summed over iterations (min over patch pixels, mean over valid edges)."""
-    total = 0.0
-    for out in outputs:
-        err = (out.coords - out.coords_gt).norm(dim=-1).flatten(2).min(dim=-1).values
-        valid = out.valid > 0.5
-        total = total + 0.1 * (err[valid].mean() if bool(valid.any()) else err.sum() * 0)
-    return total
+    """DPVO's weighted flow term of a forward (``FLOW_WEIGHT · losses.flow_loss``): what the bench backpropagates."""
+    return FLOW_WEIGHT * losses_flow_loss(outputs)
 
 
 def _corr_flop_formulas() -> dict:

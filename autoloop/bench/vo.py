@@ -68,10 +68,40 @@ def _sequence(frames: int, height: int, width: int, seed: int):
     return images, [0.1 * i for i in range(frames)], intrinsics, truth
 
 
+def _track_timed(vo, clock, stamps, images, frames: int, counted: int):
+    """Track every frame: the initialised frames timed (wall and CPU, per stage through ``clock``),
+    the last ``counted`` frames FLOP-counted instead; ``(timed frames, wall, cpu, flops, trajectory)``."""
+    from autoloop.bench.train_step import _counter
+
+    timed_frames, wall, cpu, flops = 0, 0.0, 0.0, 0
+    wrapped = False
+    with module_timers(clock, network_timers(vo.net)):
+        for index, (stamp, image) in enumerate(zip(stamps, images)):
+            if not wrapped and vo.features is not None:  # allocated by the first track()
+                vo.features.correlation = clock.timed("correlation", vo.features.correlation)
+                wrapped = True
+            if index >= frames - counted:  # FLOPs of the last frames (not timed)
+                clock.enabled = False
+                counter = _counter()
+                with counter:
+                    vo.track(stamp, image)
+                flops += counter.get_total_flops()
+                continue
+            clock.enabled = vo.is_initialized
+            w, c = time.perf_counter(), time.process_time()
+            vo.track(stamp, image)
+            if clock.enabled:
+                wall += time.perf_counter() - w
+                cpu += time.process_time() - c
+                timed_frames += 1
+        clock.enabled = False
+        trajectory = vo.finish()
+    return timed_frames, wall, cpu, flops, trajectory
+
+
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark (see the module docstring); returns the JSON-ready result."""
     import autoloop.inference.vo as vo_module
-    from autoloop.bench.train_step import _counter
     from autoloop.config import load_config
     from autoloop.inference import VisualOdometry, VOConfig
     from autoloop.inference.config import resolve_precision
@@ -96,30 +126,8 @@ def run(args: argparse.Namespace) -> dict:
     original_ba = vo_module.ba
     vo_module.ba = clock.timed("ba", original_ba)  # the round's BA call, for this run only
     counted = max(0, min(args.count_frames, args.frames // 4))
-    timed_frames, wall, cpu, flops = 0, 0.0, 0.0, 0
-    wrapped = False
     try:
-        with module_timers(clock, network_timers(vo.net)):
-            for index, (stamp, image) in enumerate(zip(stamps, images)):
-                if not wrapped and vo.features is not None:  # allocated by the first track()
-                    vo.features.correlation = clock.timed("correlation", vo.features.correlation)
-                    wrapped = True
-                if index >= args.frames - counted:  # FLOPs of the last frames (not timed)
-                    clock.enabled = False
-                    counter = _counter()
-                    with counter:
-                        vo.track(stamp, image)
-                    flops += counter.get_total_flops()
-                    continue
-                clock.enabled = vo.is_initialized
-                w, c = time.perf_counter(), time.process_time()
-                vo.track(stamp, image)
-                if clock.enabled:
-                    wall += time.perf_counter() - w
-                    cpu += time.process_time() - c
-                    timed_frames += 1
-            clock.enabled = False
-            trajectory = vo.finish()
+        timed_frames, wall, cpu, flops, trajectory = _track_timed(vo, clock, stamps, images, args.frames, counted)
     finally:
         vo_module.ba = original_ba
 

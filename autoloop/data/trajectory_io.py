@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from autoloop.errors import AutoLoopError
+from autoloop.geometry.pose_rows import matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = [
     "DatasetError",
@@ -122,60 +123,6 @@ def camera_frame_to_ned(poses_camera: np.ndarray) -> np.ndarray:
     if poses_camera.shape[-1] != 7:
         raise ValueError(f"camera_frame_to_ned: expected (..., 7) pose rows, got shape {poses_camera.shape}")
     return poses_camera[..., list(_CAMERA_TO_NED_COLUMNS)].copy()
-
-
-def quaternion_to_matrix(quaternions: np.ndarray) -> np.ndarray:
-    """Rotation matrices of unit quaternions ``[qx, qy, qz, qw]``.
-
-    Args:
-        quaternions: ``(..., 4)`` Hamilton quaternions, scalar last (normalised here).
-
-    Returns:
-        ``(..., 3, 3)`` rotation matrices (float64).
-    """
-    q = np.asarray(quaternions, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``[qx, qy, qz, qw]`` (with ``qw >= 0``) of rotation matrices.
-
-    Uses the largest of the four diagonal combinations for each matrix (Shepperd's method), so it
-    is stable for every angle including pi.
-
-    Args:
-        matrices: ``(..., 3, 3)`` rotation matrices.
-
-    Returns:
-        ``(..., 4)`` float64 quaternions.
-    """
-    m = np.asarray(matrices, dtype=np.float64)
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    trace = m00 + m11 + m22
-    # 4*w^2, 4*x^2, 4*y^2, 4*z^2 up to the common offset; pick the largest for stability
-    candidates = np.stack([trace, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11], axis=-1)
-    best = np.argmax(candidates, axis=-1)
-    s = np.sqrt(np.maximum(1.0 + np.take_along_axis(candidates, best[..., None], -1)[..., 0], 1e-300)) * 2.0
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
-    quarter = 0.25 * s
-    # (4 cases, ..., 4 components): the quaternion computed assuming w, x, y or z is the largest
-    cases = np.stack([
-        np.stack([d21 / s, d02 / s, d10 / s, quarter], axis=-1),
-        np.stack([quarter, s01 / s, s02 / s, d21 / s], axis=-1),
-        np.stack([s01 / s, quarter, s12 / s, d02 / s], axis=-1),
-        np.stack([s02 / s, s12 / s, quarter, d10 / s], axis=-1),
-    ])
-    q = np.take_along_axis(cases, best[None, ..., None], axis=0)[0]
-    q = np.where(q[..., 3:4] < 0, -q, q)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 # ----------------------------------------------------------------------------------- parsing

@@ -213,87 +213,122 @@ def compute_precision(config: EvalConfig, vo_cfg) -> str:
     return str(resolve_precision(vo_cfg.precision, config.device)).replace("torch.", "")
 
 
-def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
-    seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
-    folder = out / sequence_folder_name(name)
+def _prepare_sequence(config: EvalConfig, ds, ds_config, name: str, seq_result: SequenceResult, out: Path):
+    """``(sequence, frame indices, ground-truth file, oracle or None)``; raises what makes it unscorable."""
+    from autoloop.data.trajectory_io import write_tum
+
+    seq = ds.sequence(name)
+    indices = _frame_indices(seq, ds_config.stride, config.max_frames)
+    if len(indices) < 8:
+        raise EvaluationFailure(f"only {len(indices)} frames after stride {ds_config.stride} (VO needs >= 8)")
+    gt_stamps, gt_pose = seq.ground_truth()
+    gt_rows = gt_pose.data.detach().cpu().double().numpy()
+    gt_path = write_tum(out / sequence_folder_name(name) / "groundtruth.tum", gt_rows, gt_stamps)
+    seq_result.groundtruth = str(gt_path.relative_to(out))
+    oracle = _build_oracle(seq, indices, float(ds_config.association_max_diff)) if config.oracle else None
+    return seq, indices, gt_path, oracle
+
+
+def _resumed_trial(record_path: Path, traj_path: Path, fingerprint: str, seed: int, name: str, k: int):
+    """The finished trial of an earlier run with this configuration, or None (then it runs again)."""
+    try:
+        done = TrialResult(**json.loads(record_path.read_text()))
+    except (ValueError, TypeError):
+        return None
+    if done.status == "ok" and done.fingerprint == fingerprint and done.seed == seed:
+        _log(f"[{name}] trial {k}: resumed, ATE {done.ate:.4f} m")
+        return done
+    if done.fingerprint != fingerprint:
+        _log(f"[{name}] trial {k}: files from another configuration, running it again")
+        traj_path.unlink(missing_ok=True)
+    return None
+
+
+def _run_and_score(config: EvalConfig, ds_config, name: str, k: int, trial: TrialResult, traj_path: Path,
+                   prepared, net, vo_cfg, folder: Path) -> None:
+    """Run trial ``k`` (or rescore its trajectory) and score it into ``trial``."""
+    seq, indices, gt_path, oracle = prepared
     max_diff = float(ds_config.association_max_diff)
     require_all = config.dataset in INDEX_PROTOCOL_DATASETS
-    try:
-        seq = ds.sequence(name)
-        indices = _frame_indices(seq, ds_config.stride, config.max_frames)
-        if len(indices) < 8:
-            raise EvaluationFailure(f"only {len(indices)} frames after stride {ds_config.stride} (VO needs >= 8)")
-        gt_stamps, gt_pose = seq.ground_truth()
-        gt_rows = gt_pose.data.detach().cpu().double().numpy()
-        from autoloop.data.trajectory_io import write_tum
+    if config.resume and traj_path.is_file():  # trajectory written, record lost: rescore only
+        trial.frames = len(indices)
+    elif config.baseline is not None:
+        trial.frames, trial.vo_seconds = _run_baseline(config, vo_cfg, seq, indices, max_diff, traj_path)
+    else:
+        trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, trial.seed, oracle,
+                                                    traj_path, ds_config.vo_time)
+        trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
+    _score(trial, traj_path, gt_path, max_diff, require_all, ds_config)
+    if k == 0:  # the frame-convention guard (autoloop.eval.conventions)
+        others = check_convention(config.dataset, Path(config.root), ds_config, name, traj_path,
+                                  trial.ate_stats["ate_rmse"], folder, max_diff, require_all)
+        if others:
+            trial.ate_stats["convention_alternatives"] = {str(v): a for v, a in others.items()}
+    _log(f"[{name}] trial {k} (seed {trial.seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"
+         + (f", {trial.fps:.2f} frames/s" if trial.fps else ""))
 
-        gt_path = write_tum(folder / "groundtruth.tum", gt_rows, gt_stamps)
-        seq_result.groundtruth = str(gt_path.relative_to(out))
-        oracle = _build_oracle(seq, indices, max_diff) if config.oracle else None
+
+def _evaluate_trial(config: EvalConfig, ds_config, name: str, k: int, prepared, fingerprint: str, net, vo_cfg,
+                    out: Path) -> TrialResult:
+    """Trial ``k`` of sequence ``name``: resumed, or run and scored; its record written."""
+    folder = out / sequence_folder_name(name)
+    seed = config.seed + k
+    traj_path = folder / f"trial_{k:02d}.tum"
+    record_path = folder / f"trial_{k:02d}.json"
+    if config.resume and traj_path.is_file() and record_path.is_file():
+        done = _resumed_trial(record_path, traj_path, fingerprint, seed, name, k)
+        if done is not None:
+            return done
+    trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)), fingerprint=fingerprint)
+    try:
+        _run_and_score(config, ds_config, name, k, trial, traj_path, prepared, net, vo_cfg, folder)
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - recorded, the run goes on
+        trial.status = "failed"
+        trial.reason = f"{type(err).__name__}: {err}"
+        if not isinstance(err, EvaluationFailure):
+            trial.reason += " @ " + traceback.extract_tb(err.__traceback__)[-1].filename.rsplit("/", 1)[-1]
+        traj_path.unlink(missing_ok=True)  # a rerun retries it
+        _log(f"[{name}] trial {k} failed: {trial.reason}")
+    atomic_write_text(record_path, json.dumps(trial.__dict__, indent=2, default=str) + "\n")
+    return trial
+
+
+def _plot_best_trial(config: EvalConfig, seq_result: SequenceResult, gt_path: Path, max_diff: float,
+                     out: Path) -> None:
+    """Top view of the trial closest to the median ATE (a plot never fails the evaluation)."""
+    median = seq_result.median_ate if seq_result.median_ate is not None else seq_result.ok_trials[0].ate
+    best = min(seq_result.ok_trials, key=lambda t: abs(t.ate - median))
+    try:
+        from autoloop.eval.plots import plot_top_view
+
+        scored = ate_from_files(out / best.trajectory, gt_path, max_diff=max_diff)
+        plot = plot_top_view(out / sequence_folder_name(seq_result.name) / "top_view.png", scored.aligned_positions,
+                             scored.reference_positions,
+                             title=f"{config.dataset} {seq_result.name}: trial {best.trial}, ATE {best.ate:.4f} m (Sim3)")
+        seq_result.plot = str(plot.relative_to(out))
+    except Exception as err:  # noqa: BLE001
+        _log(f"[{seq_result.name}] plot failed: {err}")
+
+
+def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
+    seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
+    max_diff = float(ds_config.association_max_diff)
+    try:
+        prepared = _prepare_sequence(config, ds, ds_config, name, seq_result, out)
     except Exception as err:  # noqa: BLE001 - a broken sequence must not stop the others
         seq_result.status, seq_result.reason = "failed", f"{type(err).__name__}: {err}"
         _log(f"[{name}] failed before VO: {seq_result.reason}")
         return seq_result
+    gt_path, indices = prepared[2], prepared[1]
     fingerprint = _fingerprint(config, vo_cfg, ds_config, name, len(indices))
     for k in range(config.trials):
-        seed = config.seed + k
-        traj_path = folder / f"trial_{k:02d}.tum"
-        record_path = folder / f"trial_{k:02d}.json"
-        trial = TrialResult(trial=k, seed=seed, trajectory=str(traj_path.relative_to(out)), fingerprint=fingerprint)
-        if config.resume and traj_path.is_file() and record_path.is_file():
-            try:
-                done = TrialResult(**json.loads(record_path.read_text()))
-            except (ValueError, TypeError):
-                done = None
-            if done is not None and done.status == "ok" and done.fingerprint == fingerprint and done.seed == seed:
-                seq_result.trials.append(done)
-                _log(f"[{name}] trial {k}: resumed, ATE {done.ate:.4f} m")
-                continue
-            if done is not None and done.fingerprint != fingerprint:
-                _log(f"[{name}] trial {k}: files from another configuration, running it again")
-                traj_path.unlink(missing_ok=True)
-        try:
-            if config.resume and traj_path.is_file():  # trajectory written, record lost: rescore only
-                trial.frames = len(indices)
-            elif config.baseline is not None:
-                trial.frames, trial.vo_seconds = _run_baseline(config, vo_cfg, seq, indices, max_diff, traj_path)
-            else:
-                trial.frames, trial.vo_seconds = _run_trial(config, net, vo_cfg, seq, indices, seed, oracle,
-                                                            traj_path, ds_config.vo_time)
-                trial.fps = trial.frames / trial.vo_seconds if trial.vo_seconds > 0 else None
-            _score(trial, traj_path, gt_path, max_diff, require_all, ds_config)
-            if k == 0:  # the frame-convention guard (autoloop.eval.conventions)
-                others = check_convention(config.dataset, Path(config.root), ds_config, name, traj_path,
-                                          trial.ate_stats["ate_rmse"], folder, max_diff, require_all)
-                if others:
-                    trial.ate_stats["convention_alternatives"] = {str(v): a for v, a in others.items()}
-            _log(f"[{name}] trial {k} (seed {seed}): ATE {trial.ate:.4f} m, {trial.frames} frames"
-                 + (f", {trial.fps:.2f} frames/s" if trial.fps else ""))
-        except KeyboardInterrupt:
-            raise
-        except Exception as err:  # noqa: BLE001 - recorded, the run goes on
-            trial.status = "failed"
-            trial.reason = f"{type(err).__name__}: {err}"
-            if not isinstance(err, EvaluationFailure):
-                trial.reason += " @ " + traceback.extract_tb(err.__traceback__)[-1].filename.rsplit("/", 1)[-1]
-            traj_path.unlink(missing_ok=True)  # a rerun retries it
-            _log(f"[{name}] trial {k} failed: {trial.reason}")
-        atomic_write_text(record_path, json.dumps(trial.__dict__, indent=2, default=str) + "\n")
-        seq_result.trials.append(trial)
+        seq_result.trials.append(_evaluate_trial(config, ds_config, name, k, prepared, fingerprint, net, vo_cfg, out))
     seq_result.evo_command = evo_command(gt_path.relative_to(out), Path(seq_result.trials[0].trajectory), max_diff)
     seq_result.finalize()
     if config.plots and seq_result.ok_trials:
-        median = seq_result.median_ate if seq_result.median_ate is not None else seq_result.ok_trials[0].ate
-        best = min(seq_result.ok_trials, key=lambda t: abs(t.ate - median))
-        try:
-            from autoloop.eval.plots import plot_top_view
-
-            scored = ate_from_files(out / best.trajectory, gt_path, max_diff=max_diff)
-            plot = plot_top_view(folder / "top_view.png", scored.aligned_positions, scored.reference_positions,
-                                 title=f"{config.dataset} {name}: trial {best.trial}, ATE {best.ate:.4f} m (Sim3)")
-            seq_result.plot = str(plot.relative_to(out))
-        except Exception as err:  # noqa: BLE001 - a plot never fails the evaluation
-            _log(f"[{name}] plot failed: {err}")
+        _plot_best_trial(config, seq_result, gt_path, max_diff, out)
     return seq_result
 
 

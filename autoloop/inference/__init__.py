@@ -14,9 +14,9 @@ Submodules are imported on first attribute access.
 
 from __future__ import annotations
 
-import importlib
+from autoloop.utils.lazy import lazy_exports
 
-_LAZY = {
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
     "VisualOdometry": "autoloop.inference.vo",
     "UpdateInputs": "autoloop.inference.vo",
     "NetworkUpdate": "autoloop.inference.vo",
@@ -27,16 +27,4 @@ _LAZY = {
     "run": "autoloop.inference.api",
     "flow_magnitude": "autoloop.inference.projection",
     "reproject": "autoloop.inference.projection",
-}
-
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'autoloop.inference' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+})

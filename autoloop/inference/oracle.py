@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from autoloop.geometry import SE3
-from autoloop.geometry._rotation import quat_to_matrix
+from autoloop.geometry import SE3, quat_to_matrix
 
 __all__ = ["OracleUpdate"]
 

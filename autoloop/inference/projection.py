@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from autoloop.geometry._rotation import quat_to_matrix
+from autoloop.geometry import quat_to_matrix
 from autoloop.geometry.patch_transform import MIN_DEPTH
 
 __all__ = ["reproject", "flow_magnitude"]

@@ -1,5 +1,11 @@
 """Offline loop-closure database: retrieval, verification and storage of loop pairs.
 
+The wing's rooms: ``descriptors/`` (global descriptors behind a registry: VLAD-SIFT, NetVLAD over
+EfficientNet-B0), ``pipeline/`` (one sequence through SIFT, retrieval and verification, and the
+worker processes), ``store/`` (the SQLite database, its rows, export and report), ``truth/``
+(ground-truth relative poses and overlap, recall against them). ``build.py`` runs the pipeline
+over a dataset into a store; ``config.py`` and ``features.py`` (SIFT) serve them all.
+
     >>> from autoloop.loops import LoopDatabase                      # doctest: +SKIP
     >>> db = LoopDatabase.open("loops.db")
     >>> for pair in db.pairs_of("office/Easy/P000"): ...
@@ -14,16 +20,16 @@ from autoloop.utils.lazy import lazy_exports
 
 _LAZY = {
     "LoopConfig": "autoloop.loops.config",
-    "LoopDatabase": "autoloop.loops.database",
-    "LoopDatabaseError": "autoloop.loops.database",
-    "LoopPair": "autoloop.loops.database",
-    "SequenceRecord": "autoloop.loops.database",
-    "SCHEMA_VERSION": "autoloop.loops.database",
-    "GT_LOOP_DEFINITION": "autoloop.loops.groundtruth",
-    "is_ground_truth_loop": "autoloop.loops.groundtruth",
-    "relative_pose": "autoloop.loops.groundtruth",
-    "GlobalDescriptor": "autoloop.loops.descriptors",
-    "register_descriptor": "autoloop.loops.descriptors",
+    "LoopDatabase": "autoloop.loops.store.database",
+    "LoopDatabaseError": "autoloop.loops.store.database",
+    "LoopPair": "autoloop.loops.store.database",
+    "SequenceRecord": "autoloop.loops.store.database",
+    "SCHEMA_VERSION": "autoloop.loops.store.database",
+    "GT_LOOP_DEFINITION": "autoloop.loops.truth.groundtruth",
+    "is_ground_truth_loop": "autoloop.loops.truth.groundtruth",
+    "relative_pose": "autoloop.loops.truth.groundtruth",
+    "GlobalDescriptor": "autoloop.loops.descriptors.base",
+    "register_descriptor": "autoloop.loops.descriptors.base",
     "build_loop_database": ("autoloop.loops.build", "main"),
 }
 

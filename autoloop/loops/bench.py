@@ -42,7 +42,7 @@ def _sift_only(sequences, cfg, workers: int) -> tuple[float, int]:
     """Load + SIFT every frame exactly as the pipeline does (same extractor, same parallelism)."""
     import collections
 
-    from autoloop.loops.extraction import FrameExtractor
+    from autoloop.loops.pipeline.extraction import FrameExtractor
     from autoloop.loops.features import single_threaded_math
 
     keypoints = 0
@@ -98,8 +98,8 @@ def bench_loops(root: Optional[str | Path] = None, *, frames: int = 2000, width:
     from autoloop.config import load_config
     from autoloop.loops.build import worker_threads
     from autoloop.loops.config import LoopConfig
-    from autoloop.loops.database import LoopDatabase
-    from autoloop.loops.sources import LoopSequence, discover_sequences
+    from autoloop.loops.store.database import LoopDatabase
+    from autoloop.loops.pipeline.sources import LoopSequence, discover_sequences
 
     cfg = load_config(LoopConfig, config)
     t_gen = time.perf_counter()
@@ -125,7 +125,7 @@ def bench_loops(root: Optional[str | Path] = None, *, frames: int = 2000, width:
             summary = db.summary()
             codebook_s = float(db.meta.get("codebook_time_s", 0.0))
             stats = [r.stats for r in db.sequences() if r.stats]
-    from autoloop.loops.report import aggregate_quality
+    from autoloop.loops.store.report import aggregate_quality
 
     class _R:  # aggregate_quality reads records with .status and .stats
         def __init__(self, st):

@@ -16,47 +16,32 @@ from __future__ import annotations
 
 import collections
 import json
-import os
 import sys
-import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from autoloop.errors import AutoLoopError, Interrupted
+from autoloop.loops.codebook import fit_codebook, fit_and_store, load_or_fit, read_codebook, worker_threads
 from autoloop.loops.config import LoopConfig, config_fingerprint
-from autoloop.loops.database import LoopDatabase, LoopDatabaseError
-from autoloop.loops.workers import CALIBRATION_KEY, Progress, run_processes, run_sequence
+from autoloop.loops.errors import LoopBuildError, LoopBuildInterrupted
+from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError
+from autoloop.loops.pipeline.workers import Progress, run_processes, run_sequence
 from autoloop.version import __version__
 
-__all__ = ["ALGORITHM_VERSION", "LoopBuildError", "check_data", "main", "fit_codebook", "worker_threads"]
+__all__ = ["ALGORITHM_VERSION", "LoopBuildError", "check_data", "main", "fit_codebook", "read_codebook",
+           "worker_threads", "write_codebook"]
 
 #: bump when a change of the pipeline changes its pairs (older databases are then refused).
 #: 2: verification and ground-truth overlap use the sequence's intrinsics.txt; paths relative to the root
 ALGORITHM_VERSION = 2
 
 
-class LoopBuildError(AutoLoopError, RuntimeError):
-    """The build stopped (bad input, failed sequence); the message says which file or sequence."""
-
-
-class LoopBuildInterrupted(LoopBuildError, Interrupted):
-    """The build stopped on Ctrl-C / SIGTERM; the sequences finished so far are in the database."""
-
-
-def worker_threads(workers: int) -> int:
-    """SIFT threads per worker: the CPU cores shared among the workers."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // max(1, workers))
-
-
 def _build_meta(cfg: LoopConfig, descriptor_dim: int) -> dict:
     from autoloop.config import to_dict
-    from autoloop.loops.evaluation import RECALL_DEFINITION
-    from autoloop.loops.groundtruth import GT_LOOP_DEFINITION
+    from autoloop.loops.truth.evaluation import RECALL_DEFINITION
+    from autoloop.loops.truth.groundtruth import GT_LOOP_DEFINITION
 
     return {
         "config": json.dumps(to_dict(cfg), sort_keys=True),
@@ -87,7 +72,7 @@ def check_data(db: LoopDatabase, root: str | Path, found: list[tuple[str, Path]]
         match), and the previous root when the data moved (else None).
     """
     from autoloop.data.tartanair import sequence_intrinsics
-    from autoloop.loops.sources import IMAGE_DIR, LoopSequence
+    from autoloop.loops.pipeline.sources import IMAGE_DIR, LoopSequence
 
     folders = dict(found)
     old_root = db.meta.get("root")
@@ -113,90 +98,10 @@ def check_data(db: LoopDatabase, root: str | Path, found: list[tuple[str, Path]]
     return problems, (old_root if moved and not problems else None)
 
 
-def fit_codebook(descriptor, sequences, cfg: LoopConfig, skip_bad: bool, threads: int):
-    """See ``_fit_codebook`` (run with single-threaded math libraries)."""
-    from autoloop.loops.features import single_threaded_math
-
-    with single_threaded_math():
-        return _fit_codebook(descriptor, sequences, cfg, skip_bad, threads)
-
-
-def _fit_codebook(descriptor, sequences, cfg: LoopConfig, skip_bad: bool, threads: int):
-    """Fit ``descriptor`` and the similarity calibration on frames spread over all sequences.
-
-    ``codebook_frames`` frames are spread evenly over the concatenated sequences; for the
-    calibration each also gets its neighbour ``calibration_gap`` frames later (earlier at the
-    end of a sequence).
-
-    Returns:
-        ``(SimilarityCalibration, seconds, features)`` where ``features`` maps
-        ``(sequence index, frame)`` to the ``FrameFeatures`` extracted here (the sequence pass
-        reuses them instead of extracting those frames again).
-    """
-    from autoloop.loops.features import SiftExtractor
-    from autoloop.loops.retrieval import SimilarityCalibration
-    from autoloop.loops.sources import BadFrameError
-
-    t0 = time.perf_counter()
-    rc = cfg.retrieval
-    lengths = np.array([len(s) for s in sequences])
-    total = int(lengths.sum())
-    count = min(cfg.descriptor.codebook_frames, total)
-    flat = np.unique(np.linspace(0, total - 1, count).round().astype(np.int64))
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    owner = np.searchsorted(starts, flat, side="right") - 1
-    picks = [(int(s), int(f - starts[s])) for s, f in zip(owner, flat)]
-    calibrate = rc.calibrate_similarity
-    neighbours = []
-    if calibrate:
-        for s, f in picks:
-            g = f + rc.calibration_gap if f + rc.calibration_gap < lengths[s] else f - rc.calibration_gap
-            neighbours.append((s, g) if 0 <= g < lengths[s] else None)
-    extractor = SiftExtractor(cfg.features)
-    keep_image = descriptor.name != "vlad-sift"
-
-    def one(pick):
-        if pick is None:
-            return None
-        seq = sequences[pick[0]]
-        try:
-            image = seq.load_image(pick[1])
-        except BadFrameError:
-            if skip_bad:
-                return None
-            raise
-        return (image if keep_image else None), extractor.extract(image)
-
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        frames = list(pool.map(one, picks + neighbours))
-    sampled, near = frames[: len(picks)], frames[len(picks):]
-    descriptor.fit([s for s in sampled if s is not None])
-    calibration = SimilarityCalibration()
-    if calibrate:
-        ok = [k for k, s in enumerate(sampled) if s is not None]
-        desc = np.zeros((len(picks), descriptor.dim), np.float32)
-        if ok:
-            desc[ok] = descriptor.describe_batch([sampled[k][0] for k in ok], [sampled[k][1] for k in ok])
-        both = [k for k in ok if near[k] is not None]
-        ref = np.zeros(0)
-        if both:
-            near_desc = descriptor.describe_batch([near[k][0] for k in both], [near[k][1] for k in both])
-            ref = (desc[both] * near_desc).sum(1)
-        sims = desc[ok] @ desc[ok].T
-        seq_of = np.array([picks[k][0] for k in ok])
-        frame_of = np.array([picks[k][1] for k in ok])
-        apart = (seq_of[:, None] != seq_of[None]) | (np.abs(frame_of[:, None] - frame_of[None]) >= rc.min_frame_gap)
-        unrelated = sims[np.triu(apart, k=1)]
-        calibration = SimilarityCalibration.fit(ref, unrelated)
-    features = {pick: frame[1] for pick, frame in zip(picks + neighbours, frames)
-                if pick is not None and frame is not None}
-    return calibration, time.perf_counter() - t0, features
-
-
-# ---------------------------------------------------------------------------------- main
 def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optional[int] = None,
          sequences: Optional[str] = None, skip_bad: bool = False, force: bool = False,
-         gt_filter: Optional[float] = None, report: bool = True, progress: bool = True) -> Path:
+         gt_filter: Optional[float] = None, report: bool = True, progress: bool = True,
+         shard: Optional[tuple[int, int]] = None, codebook: Optional[str | Path] = None) -> Path:
     """Build or resume the loop database ``out`` from the sequences under ``root``.
 
     Args:
@@ -211,6 +116,10 @@ def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optiona
             ``ground_truth.filter_min_overlap``).
         report: print the report (and write its PNG) at the end.
         progress: show progress bars.
+        shard: ``(k, n)``: build only shard k of n of the sequences (``autoloop.loops.shards``);
+            the codebook is still fitted over all of them (or read from ``codebook``).
+        codebook: take the codebook and calibration from this database (any loop database of the
+            same configuration, e.g. one written by :func:`write_codebook`) instead of fitting.
 
     Returns:
         The database path.
@@ -220,22 +129,59 @@ def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optiona
             sequence failed.
         LoopDatabaseError: existing database incompatible and ``force`` not given.
     """
-    from autoloop.data.trajectory_io import DatasetError
-    from autoloop.loops.descriptors import create_descriptor
-    from autoloop.loops.sources import BadFrameError, LoopSequence, discover_sequences
+    from autoloop.loops.descriptors.base import create_descriptor
+    from autoloop.loops.pipeline.sources import discover_sequences
+    from autoloop.loops.shards import shard_sequences
 
     if gt_filter is not None:
         cfg = replace(cfg, ground_truth=replace(cfg.ground_truth, filter_min_overlap=float(gt_filter)))
     out = Path(out)
-    found = discover_sequences(root, sequences)
+    found = discover_sequences(root, sequences)  # the dataset: what the codebook is fitted over
     if not found:
         raise LoopBuildError(f"{root}: no sequences (folders with image_left/*.png)"
                              + (f" matching {sequences!r}" if sequences else ""))
+    mine = found if shard is None else shard_sequences(found, *shard)
     descriptor = create_descriptor(cfg.descriptor)  # fails early, e.g. netvlad without weights
     meta = _build_meta(cfg, descriptor.dim)
+    if shard is not None:
+        meta.update(shard=f"{shard[0]}/{shard[1]}", shard_sequences=json.dumps([name for name, _ in mine]))
+    db, moved_from = _open_database(out, meta, force, root, found, sequences)
+    done = db.done_sequences()
+    todo = [(name, path) for name, path in mine if name not in done]
+    log = Progress(0, False)
+    log.write(f"loop database {out}: {len(mine)} sequences" + (f" (shard {shard[0]}/{shard[1]} of {len(found)})"
+                                                                 if shard is not None else "")
+              + f", {len(mine) - len(todo)} already done" + (", resuming" if done else "")
+              + (f" (the data moved from {moved_from}; sequences and frame counts match)" if moved_from else ""))
+    try:
+        state, prefetched = load_or_fit(db, descriptor, found, cfg, skip_bad, log, fit=bool(todo), source=codebook)
+    finally:
+        db.close()
+
+    if todo:
+        n_workers = max(1, min(workers or worker_threads(1), len(todo)))
+        _run_all(todo, cfg, state, out, n_workers, skip_bad, progress, prefetched)
+    if report:
+        from autoloop.loops.store.report import print_report
+
+        print_report(out)
+    return out
+
+
+def _open_database(out: Path, meta: dict, force: bool, root, found, sequences) -> tuple[LoopDatabase, Optional[str]]:
+    """Create or reopen ``out`` for this build; ``(database, the root the data moved from)``.
+
+    A database built from other data is refused (``LoopDatabaseError``) or, with ``force``,
+    discarded and created anew."""
+    from autoloop.loops.pipeline.sources import discover_sequences
+
     db = LoopDatabase.create(out, meta, force=force)
+    if db.meta.get("shard") != meta.get("shard") and not force:
+        db.close()
+        raise LoopDatabaseError(f"{out}: holds shard {db.meta.get('shard') or 'none (a whole build)'}, this run builds "
+                                f"shard {meta.get('shard') or 'none (a whole build)'}; use another --out, or --force")
     problems, moved_from = check_data(db, root, found if sequences is None else discover_sequences(root))
-    if problems and force:
+    if (problems or db.meta.get("shard") != meta.get("shard")) and force:
         db.close()
         LoopDatabase.remove(out)
         db = LoopDatabase.create(out, meta)
@@ -245,50 +191,30 @@ def main(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optiona
                                 + (f"; {len(problems) - 5} more" if len(problems) > 5 else "")
                                 + "); rerun with --force to discard it and rebuild")
     db.set_root(root)
-    done = db.done_sequences()
-    todo = [(name, path) for name, path in found if name not in done]
-    log = Progress(0, False)
-    log.write(f"loop database {out}: {len(found)} sequences, {len(found) - len(todo)} already done"
-              + (", resuming" if done else "")
-              + (f" (the data moved from {moved_from}; sequences and frame counts match)" if moved_from else ""))
+    return db, moved_from
 
-    prefetched: dict[str, dict] = {}  # features the codebook step already extracted
-    state = db.codebook()
-    if state:
-        descriptor.load_state({k: v for k, v in state.items() if k != CALIBRATION_KEY})
-    elif todo:
-        seqs = []
-        for name, path in found:
-            try:
-                seqs.append(LoopSequence(name, path))
-            except (DatasetError, BadFrameError) as err:
-                if not skip_bad:
-                    db.close()
-                    raise LoopBuildError(f"{err} (use --skip-bad to skip it)") from None
-        log.write(f"fitting the {cfg.descriptor.backend} codebook on frames of {len(seqs)} sequences ...")
-        try:
-            calibration, seconds, sampled = fit_codebook(descriptor, seqs, cfg, skip_bad, worker_threads(1))
-        except BadFrameError as err:
-            db.close()
-            owner = next((s.name for s in seqs if err.path in s.image_paths), "?")
-            raise LoopBuildError(f"{err} (frame {err.frame} of sequence {owner}); use --skip-bad to skip "
-                                 "unreadable frames") from None
-        for (k, frame), feats in sampled.items():
-            prefetched.setdefault(seqs[k].name, {})[frame] = feats
-        db.store_codebook({**descriptor.state(), CALIBRATION_KEY: calibration.to_array()})
-        with db.transaction() as conn:
-            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('codebook_time_s', ?)", (f"{seconds:.3f}",))
-        state = db.codebook()
-    db.close()
 
-    if todo:
-        n_workers = max(1, min(workers or worker_threads(1), len(todo)))
-        _run_all(todo, cfg, state, out, n_workers, skip_bad, progress, prefetched)
-    if report:
-        from autoloop.loops.report import print_report
+def write_codebook(cfg: LoopConfig, root: str | Path, out: str | Path, *, sequences: Optional[str] = None,
+                   skip_bad: bool = False, force: bool = False) -> Path:
+    """Fit the codebook and calibration over the dataset and store them alone in the database
+    ``out`` (``precompute_loops.py --fit-codebook-only``), for shards to read with ``--codebook``."""
+    from autoloop.loops.descriptors.base import create_descriptor
+    from autoloop.loops.pipeline.sources import discover_sequences
 
-        print_report(out)
-    return out
+    found = discover_sequences(root, sequences)
+    if not found:
+        raise LoopBuildError(f"{root}: no sequences (folders with image_left/*.png)")
+    descriptor = create_descriptor(cfg.descriptor)
+    db, _ = _open_database(Path(out), _build_meta(cfg, descriptor.dim), force, root, found, sequences)
+    try:
+        if db.codebook():
+            Progress(0, False).write(f"{out}: the codebook is already there")
+        else:
+            fit_and_store(db, descriptor, found, cfg, skip_bad, Progress(0, False))
+    finally:
+        db.close()
+    return Path(out)
+
 
 def _run_all(todo, cfg: LoopConfig, state, out: Path, n_workers: int, skip_bad: bool, show: bool,
              prefetched: dict) -> None:

@@ -9,7 +9,7 @@ with the 6-vector norm of the SE3 log ``[V^-1 t, phi]`` and the Huber function
 ``h(x) = x^2 / 2`` for ``|x| <= delta``, ``delta (|x| - delta / 2)`` otherwise. N = 0 gives
 exactly 0 with a zero gradient.
 
-Relative-pose convention (the loop database's, ``autoloop.loops.groundtruth``): with
+Relative-pose convention (the loop database's, ``autoloop.loops.truth.groundtruth``): with
 camera-to-world poses ``C``, ``T_ab = C_a^-1 C_b``, the pose of camera b in camera a's
 frame (a point in b's coordinates maps to a's by ``T_ab``). The network's world-to-camera
 poses ``P = C^-1`` give ``T_ab = P_a P_b^-1``.

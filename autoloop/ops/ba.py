@@ -157,18 +157,9 @@ def ba_reference(
     return poses, patches
 
 
-def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, patch_ids, patch_of_edge,
-                       t0, t1, *, lmbda, ep, bounds, max_residual, depth_update, structure_only):
-    """One Gauss–Newton update (see :func:`ba_reference`)."""
-    dtype = poses.dtype
-    kk = patch_ids.index_select(0, patch_of_edge)  # index_select: far cheaper than [] on CPU
-    c = patches.shape[-1] // 2
-    centres = patches[None, :, :, c:c + 1, c:c + 1]  # only the centre pixel enters BA
-    proj, in_front, jac_i, jac_j, jac_z = transform_patches(
-        SE3(poses[None]), centres, intrinsics[None], ii, jj, kk, jacobians=True)
-    proj, in_front = proj[0, :, 0, 0], in_front[0, :, 0, 0]  # (E, 2), (E,): homogeneous Z > 0.2
-    jac_i, jac_j, jac_z = jac_i[0], jac_j[0], jac_z[0, :, :, 0]  # (E, 2, 6), (E, 2, 6), (E, 2)
-
+def _masked_residuals(targets, proj, in_front, weights, intrinsics, jj, bounds, max_residual):
+    """Residuals ``(E, 2)`` and weights of the edges BA uses: in front of the camera, residual
+    below ``max_residual``, projection inside the bounds; both zero on every other edge."""
     residual = targets - proj
     if bounds is None:
         box = intrinsics.index_select(0, jj)
@@ -185,7 +176,22 @@ def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, pat
     )
     # where() rather than a product: a non-finite residual on an invalid edge must not leak
     residual = torch.where(valid[:, None], residual, torch.zeros_like(residual))
-    weights = torch.where(valid[:, None], weights, torch.zeros_like(weights))
+    return residual, torch.where(valid[:, None], weights, torch.zeros_like(weights))
+
+
+def _gauss_newton_step(poses, patches, intrinsics, targets, weights, ii, jj, patch_ids, patch_of_edge,
+                       t0, t1, *, lmbda, ep, bounds, max_residual, depth_update, structure_only):
+    """One Gauss–Newton update (see :func:`ba_reference`)."""
+    dtype = poses.dtype
+    kk = patch_ids.index_select(0, patch_of_edge)  # index_select: far cheaper than [] on CPU
+    c = patches.shape[-1] // 2
+    centres = patches[None, :, :, c:c + 1, c:c + 1]  # only the centre pixel enters BA
+    proj, in_front, jac_i, jac_j, jac_z = transform_patches(
+        SE3(poses[None]), centres, intrinsics[None], ii, jj, kk, jacobians=True)
+    proj, in_front = proj[0, :, 0, 0], in_front[0, :, 0, 0]  # (E, 2), (E,): homogeneous Z > 0.2
+    jac_i, jac_j, jac_z = jac_i[0], jac_j[0], jac_z[0, :, :, 0]  # (E, 2, 6), (E, 2, 6), (E, 2)
+
+    residual, weights = _masked_residuals(targets, proj, in_front, weights, intrinsics, jj, bounds, max_residual)
 
     m = patch_ids.shape[0]
     wjz = weights * jac_z  # (E, 2)

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from autoloop.data.tartanair import DEPTH_SCALE, TartanAirSequence
+from autoloop.geometry import quat_to_matrix
 from autoloop.sampling.config import DataError, SamplingConfig
 
 __all__ = ["GRAPH_VERSION", "CACHE_NAME", "MIN_DEPTH", "FrameGraph", "graph_inverse_depth", "pairwise_flow",
@@ -62,19 +63,9 @@ def graph_inverse_depth(depth: np.ndarray, stride: int) -> np.ndarray:
     return 1.0 / grid
 
 
-def _rotation_matrices(quaternions: torch.Tensor) -> torch.Tensor:
-    """(N, 3, 3) rotation matrices of unit quaternions ``[qx, qy, qz, qw]`` (N, 4)."""
-    x, y, z, w = quaternions.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(-1, 3, 3)
-
-
 def _world_to_camera(c2w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, 3, 3) rotations and (N, 3) translations of ``P = C^-1`` (float64)."""
-    rot = _rotation_matrices(c2w[:, 3:] / c2w[:, 3:].norm(dim=-1, keepdim=True)).transpose(1, 2)
+    rot = quat_to_matrix(c2w[:, 3:] / c2w[:, 3:].norm(dim=-1, keepdim=True)).transpose(1, 2)
     return rot, -(rot * c2w[:, None, :3]).sum(-1)
 
 

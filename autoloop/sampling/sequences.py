@@ -1,7 +1,7 @@
 """Finding training sequences under several roots and matching them to the loop database.
 
 Names are the loop database's: a sequence folder relative to its root (``'.'`` when the root
-is itself a sequence), found by :func:`autoloop.loops.sources.discover_sequences`, so the
+is itself a sequence), found by :func:`autoloop.loops.pipeline.sources.discover_sequences`, so the
 database built from a root matches the same root here.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from autoloop.loops.sources import discover_sequences
+from autoloop.loops.pipeline.sources import discover_sequences
 from autoloop.sampling.config import DPVO_TEST_SEQUENCES, DataError
 
 __all__ = ["FoundSequence", "find_training_sequences", "is_excluded"]

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from autoloop.data.tartanair import DatasetError, TartanAirSequence
-from autoloop.loops.database import LoopDatabase, LoopDatabaseError, LoopPair
+from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError, LoopPair
 from autoloop.sampling.clips import Clip, load_clip
 from autoloop.sampling.config import DataError, SamplingConfig
 from autoloop.sampling.frame_graph import FrameGraph, load_frame_graph
@@ -152,39 +152,14 @@ class TrainingSet:
         """
         roots = [Path(r) for r in roots]
         kept, excluded = find_training_sequences(roots, config.exclude_dpvo_test, config.exclude)
-        try:
-            db = LoopDatabase.open(loops_db)
-        except LoopDatabaseError as err:
-            raise DataError(str(err)) from err
-        with db:
-            records = {r.name: r for r in db.sequences(status="done")}
-            pairs_by_seq: dict[str, list[LoopPair]] = {}
-            for p in db.pairs():
-                pairs_by_seq.setdefault(p.sequence, []).append(p)
-            bad_by_seq: dict[str, set[int]] = {}
-            for name, frame, _path, _err in db.bad_frames():
-                bad_by_seq.setdefault(name, set()).add(int(frame))
-            digest = hashlib.sha256()
-            digest.update(db.meta.get("config_fingerprint", "").encode())
-            for name in sorted(pairs_by_seq):
-                for p in pairs_by_seq[name]:
-                    digest.update(repr(p.row()).encode())
-            for name in sorted(bad_by_seq):
-                digest.update(f"bad {name} {sorted(bad_by_seq[name])}".encode())
-
+        records, pairs_by_seq, bad_by_seq, digest = _read_database(loops_db)
         by_name: dict[str, list] = {}
         for item in kept:
             by_name.setdefault(item.name, []).append(item)
         excluded_names = {item.name for item in excluded}
-        counts = dict(sequences_found=len(kept) + len(excluded), sequences_excluded=len(excluded),
-                      sequences_in_database=len(records), database_sequences_with_pairs=0,
-                      sequences_with_pairs_excluded=0, sequences_missing=0, sequences_frame_count_differs=0,
-                      sequences_image_size_differs=0, sequences_intrinsics_differ=0,
-                      pairs_in_database=sum(len(v) for v in pairs_by_seq.values()), pairs_of_used_sequences=0,
-                      pairs_without_gt_pose=0, pairs_without_gt_overlap=0, pairs_below_min_gt_overlap=0,
-                      pairs_on_bad_frames=0, pairs_kept=0, sequences_used=0, sequences_without_kept_pairs=0,
-                      frames_used=0, min_gt_overlap=config.min_gt_overlap)
-        problems = []
+        counts = _initial_counts(len(kept), len(excluded), len(records),
+                                 sum(len(v) for v in pairs_by_seq.values()), config.min_gt_overlap)
+        problems: list[str] = []
         used: list[TrainingSequence] = []
         for name in sorted(pairs_by_seq):
             pairs = pairs_by_seq[name]
@@ -197,38 +172,15 @@ class TrainingSet:
                 problems.append(f"sequence {name!r} of the database (with {len(pairs)} pairs) is not under "
                                 f"{', '.join(map(str, roots))}")
                 continue
-            candidates = by_name[name]
             record = records.get(name)
-            if len(candidates) > 1:
-                stored = Path(record.path).resolve() if record is not None and record.path else None
-                match = [c for c in candidates if stored is not None and c.path.resolve() == stored]
-                if len(match) != 1:
-                    raise DataError(f"sequence name {name!r} exists under several roots "
-                                    f"({', '.join(str(c.root) for c in candidates)}); use one root per database")
-                candidates = match
-            folder = candidates[0].path
+            folder = _sequence_folder(name, by_name[name], record)
             try:
                 seq = TartanAirSequence(folder)
             except DatasetError as err:
                 raise DataError(f"sequence {name!r}: {err}") from err
-            expected = record.num_frames if record is not None else None
-            top = max(p.j for p in pairs)
-            if (expected is not None and expected != len(seq)) or top >= len(seq):
-                counts["sequences_frame_count_differs"] += 1
-                problems.append(f"{folder}: {len(seq)} frames, but the database has {expected} frames for {name!r} "
-                                f"(pairs up to frame {top}); it was built from other data")
-                continue
-            stored_size = getattr(record, "image_size", None)
-            if stored_size and tuple(int(v) for v in stored_size) != tuple(seq.image_size):
-                counts["sequences_image_size_differs"] += 1
-                problems.append(f"{folder}: images are {seq.image_size[0]}x{seq.image_size[1]}, the database was "
-                                f"built from {stored_size[0]}x{stored_size[1]} images for {name!r}")
-                continue
-            stored_k = getattr(record, "intrinsics", None)
-            if stored_k and not np.allclose(stored_k, seq.intrinsics, rtol=1e-6, atol=1e-6):
-                counts["sequences_intrinsics_differ"] += 1
-                problems.append(f"{folder}: intrinsics {list(seq.intrinsics)} (intrinsics.txt or defaults), but the "
-                                f"database verified {name!r} with {list(stored_k)}; rebuild the loop database")
+            problem = _mismatch(seq, folder, name, record, pairs, counts)
+            if problem:
+                problems.append(problem)
                 continue
             if seq.depth_paths is None:
                 raise DataError(f"{folder}: no depth_left/*.npy; training needs metric depth (float32 .npy z-depth "
@@ -322,3 +274,74 @@ class TrainingSet:
 
 def _describe(counts: dict) -> str:
     return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items())
+
+
+def _read_database(loops_db: str | Path):
+    """``(finished sequence records by name, pairs by sequence, bad frames by sequence, digest)``
+    of the loop database; the digest (sha256, updated further by the caller) fingerprints what
+    training reads from it."""
+    try:
+        db = LoopDatabase.open(loops_db)
+    except LoopDatabaseError as err:
+        raise DataError(str(err)) from err
+    with db:
+        records = {r.name: r for r in db.sequences(status="done")}
+        pairs_by_seq: dict[str, list[LoopPair]] = {}
+        for p in db.pairs():
+            pairs_by_seq.setdefault(p.sequence, []).append(p)
+        bad_by_seq: dict[str, set[int]] = {}
+        for name, frame, _path, _err in db.bad_frames():
+            bad_by_seq.setdefault(name, set()).add(int(frame))
+        digest = hashlib.sha256()
+        digest.update(db.meta.get("config_fingerprint", "").encode())
+    for name in sorted(pairs_by_seq):
+        for p in pairs_by_seq[name]:
+            digest.update(repr(p.row()).encode())
+    for name in sorted(bad_by_seq):
+        digest.update(f"bad {name} {sorted(bad_by_seq[name])}".encode())
+    return records, pairs_by_seq, bad_by_seq, digest
+
+
+def _initial_counts(found: int, excluded: int, in_database: int, pairs: int, min_gt_overlap) -> dict:
+    """The training set's bookkeeping, before any sequence is looked at (see ``TrainingSet.counts``)."""
+    zero = dict.fromkeys(("database_sequences_with_pairs", "sequences_with_pairs_excluded", "sequences_missing",
+                          "sequences_frame_count_differs", "sequences_image_size_differs",
+                          "sequences_intrinsics_differ"), 0)
+    counts = dict(sequences_found=found + excluded, sequences_excluded=excluded, sequences_in_database=in_database,
+                  **zero, pairs_in_database=pairs, pairs_of_used_sequences=0, pairs_without_gt_pose=0,
+                  pairs_without_gt_overlap=0, pairs_below_min_gt_overlap=0, pairs_on_bad_frames=0, pairs_kept=0,
+                  sequences_used=0, sequences_without_kept_pairs=0, frames_used=0, min_gt_overlap=min_gt_overlap)
+    return counts
+
+
+def _sequence_folder(name: str, candidates: list, record) -> Path:
+    """The folder of database sequence ``name`` among the found ones of that name."""
+    if len(candidates) > 1:
+        stored = Path(record.path).resolve() if record is not None and record.path else None
+        match = [c for c in candidates if stored is not None and c.path.resolve() == stored]
+        if len(match) != 1:
+            raise DataError(f"sequence name {name!r} exists under several roots "
+                            f"({', '.join(str(c.root) for c in candidates)}); use one root per database")
+        candidates = match
+    return candidates[0].path
+
+
+def _mismatch(seq: TartanAirSequence, folder: Path, name: str, record, pairs: list, counts: dict) -> str | None:
+    """Why the folder is not the data the database was built from (counted), or None."""
+    expected = record.num_frames if record is not None else None
+    top = max(p.j for p in pairs)
+    if (expected is not None and expected != len(seq)) or top >= len(seq):
+        counts["sequences_frame_count_differs"] += 1
+        return (f"{folder}: {len(seq)} frames, but the database has {expected} frames for {name!r} "
+                f"(pairs up to frame {top}); it was built from other data")
+    stored_size = getattr(record, "image_size", None)
+    if stored_size and tuple(int(v) for v in stored_size) != tuple(seq.image_size):
+        counts["sequences_image_size_differs"] += 1
+        return (f"{folder}: images are {seq.image_size[0]}x{seq.image_size[1]}, the database was "
+                f"built from {stored_size[0]}x{stored_size[1]} images for {name!r}")
+    stored_k = getattr(record, "intrinsics", None)
+    if stored_k and not np.allclose(stored_k, seq.intrinsics, rtol=1e-6, atol=1e-6):
+        counts["sequences_intrinsics_differ"] += 1
+        return (f"{folder}: intrinsics {list(seq.intrinsics)} (intrinsics.txt or defaults), but the "
+                f"database verified {name!r} with {list(stored_k)}; rebuild the loop database")
+    return None

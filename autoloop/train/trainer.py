@@ -17,15 +17,9 @@ dropout) with another seeded from ``(seed, k)``. So a resumed run draws exactly 
 the uninterrupted one would, and one process with ``accumulation = 2`` sees the same clips
 in a step as two processes with ``accumulation = 1``.
 
-What the agent sees: after a step whose clips held loop pairs, the mean loop loss over
-those clips (summed and counted over all ranks), progress ``(step + 1) / steps`` and the
-optimisation steps done (``step + 1``: its clocks, training every 30 steps and ~200 steps of
-exploration, count those). Plain clips (no loop pair) add nothing to it; a step without any
-loop clip, a skipped step and the structure-only warm-up do not call the agent at all, so
-``w_loop`` stays as it was and a training round due on such a step is taken at the next call. Every rank
-holds an identical agent fed identical numbers; rank 0's next weight is broadcast and used
-everywhere, so the applied ``w_loop`` is the same on every rank even if floating-point
-agreed to differ, and rank 0's agent is the one checkpointed (all ranks load it on resume).
+The curriculum that sets ``w_loop`` is a callback (``autoloop.curriculum.callback``): the step
+asks it for the weight before the forward, hands it each clip's losses, and tells it how the
+optimiser step went; what its controller sees, and when, is written there.
 
 A step whose loss (any clip, any rank) or gradient norm is not finite is skipped: no
 optimiser step, the agent untouched, the step counted in ``skipped_total``; the schedule
@@ -44,6 +38,7 @@ import torch
 
 from autoloop.config import to_dict
 from autoloop.curriculum import build_controller
+from autoloop.curriculum.callback import CurriculumCallback
 from autoloop.losses.total import LoopTargets, total_loss
 from autoloop.model.blocks import record_gradient_clip
 from autoloop.model.network import AutoLoopNet
@@ -121,8 +116,8 @@ class Trainer:
         opt = cfg.optimizer
         self.optimizer = torch.optim.AdamW(self.module.parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
         self.scheduler = self._make_scheduler()
-        self.controller = build_controller(cfg.curriculum, total_steps=cfg.steps, seed=cfg.seed)
-        self.w_loop = float(self.controller.weight)
+        self.curriculum = CurriculumCallback(build_controller(cfg.curriculum, total_steps=cfg.steps, seed=cfg.seed),
+                                             agree=lambda w: broadcast_floats(world, [w])[0])
         self.structure_only_steps = cfg.model.structure_only_steps if cfg.from_scratch else 0
         self.step = 0
         self.skipped_total = 0
@@ -164,6 +159,16 @@ class Trainer:
         return generator
 
     # ------------------------------------------------------------------ the step
+    @property
+    def controller(self):
+        """The curriculum's controller (DDPG agent or schedule)."""
+        return self.curriculum.controller
+
+    @property
+    def w_loop(self) -> float:
+        """The loop-loss weight the next step uses."""
+        return self.curriculum.weight
+
     def train_step(self, clips: Sequence[Any], forward_generators: Optional[Sequence[torch.Generator]] = None
                    ) -> dict[str, Any]:
         """One optimiser step on this rank's ``clips``; returns the step's record (same on every rank).
@@ -173,71 +178,36 @@ class Trainer:
             forward_generators: the forward's random source per clip (default: seeded from the
                 clip's index in the run); pass the same seeds to repeat a forward exactly.
         """
-        cfg = self.cfg
-        if len(clips) != cfg.accumulation:
-            raise ValueError(f"train_step: expected {cfg.accumulation} clips (accumulation), got {len(clips)}")
+        if len(clips) != self.cfg.accumulation:
+            raise ValueError(f"train_step: expected {self.cfg.accumulation} clips (accumulation), got {len(clips)}")
         t0 = time.perf_counter()
         step = self.step
         structure_only = step < self.structure_only_steps
-        w_loop = self.w_loop
+        w_loop = self.curriculum.before_step(step, structure_only)
         lr = float(self.optimizer.param_groups[0]["lr"])
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
 
-        flow = pose = total = loop_sum = 0.0
-        loop_clips = pairs = nonfinite = 0
-        every = cfg.diagnostics.every
+        every = self.cfg.diagnostics.every
         term_grads = (TermGradients(list(self.module.parameters()))
                       if every and step % every == 0 and not structure_only else None)
+        sums = [0.0, 0.0, 0.0, 0, 0]  # flow, pose, total, loop pairs, non-finite clips
         for micro, clip in enumerate(clips):
-            last = micro == len(clips) - 1
-            sync = contextlib.nullcontext() if (last or not self.world.distributed) else self.model.no_sync()
-            with sync:
-                generator = (forward_generators[micro] if forward_generators is not None
-                             else self._forward_generator(self.clip_index(step, micro)))
-                outputs = self.model(**_to_device(clip.batch(), self.device), iterations=cfg.model.iterations,
-                                     patches_per_image=cfg.model.patches_per_image,
-                                     structure_only=structure_only, generator=generator)
-                targets = None if structure_only else _loop_targets(clip, self.device)
-                terms = total_loss(outputs, targets, loop_weight=0.0 if structure_only else w_loop,
-                                   flow_weight=cfg.loss.flow_weight, pose_weight=cfg.loss.pose_weight,
-                                   delta=cfg.loss.loop_delta, loop_iterations=cfg.loss.loop_iterations)
-                # the backward always runs, so every rank takes part in DDP's gradient reduction;
-                # not pre-scaled by 1/accumulation: the update operator's gradient clip (±0.01
-                # on its activations' gradients, DPVO's) is not linear in the loss scale, so
-                # each clip's gradient must be the one DPVO computes for that clip alone
-                if term_grads is None:
-                    terms.total.backward()
-                else:  # the same backward, keeping the graph and the clip's factors for the split
-                    with record_gradient_clip():
-                        terms.total.backward(retain_graph=True)
-                    term_grads.add({"flow": terms.flow_weight * terms.flow, "pose": terms.pose_weight * terms.pose,
-                                    "loop": terms.loop_weight * terms.loop})
+            generator = (forward_generators[micro] if forward_generators is not None
+                         else self._forward_generator(self.clip_index(step, micro)))
+            terms = self._clip_backward(clip, micro == len(clips) - 1, generator, structure_only, w_loop, term_grads)
             values = [float(terms.flow.detach()), float(terms.pose.detach()), float(terms.total.detach()),
                       float(terms.loop.detach())]
-            if not all(math.isfinite(v) for v in values):
-                nonfinite += 1
-            flow, pose, total = flow + values[0], pose + values[1], total + values[2]
-            pairs += int(clip.loop_pairs.shape[0])  # what the data held (also during the warm-up)
-            if terms.num_loop_pairs > 0:
-                loop_clips += 1
-                loop_sum += values[3]
+            sums = [sums[0] + values[0], sums[1] + values[1], sums[2] + values[2],
+                    sums[3] + int(clip.loop_pairs.shape[0]),  # what the data held (also during the warm-up)
+                    sums[4] + int(not all(math.isfinite(v) for v in values))]
+            self.curriculum.after_losses(terms)
 
-        reduced = all_reduce_sum(self.world, [flow, pose, total, loop_sum, loop_clips, pairs, nonfinite])
+        reduced = all_reduce_sum(self.world, sums)
         n = self.clips_per_step
-        flow, pose, total, loop_sum = reduced[0] / n, reduced[1] / n, reduced[2] / n, reduced[3]
-        loop_clips, pairs, nonfinite = int(reduced[4]), int(reduced[5]), int(reduced[6])
-        loop_mean = loop_sum / loop_clips if loop_clips else 0.0
-
+        flow, pose, total, pairs, nonfinite = reduced[0] / n, reduced[1] / n, reduced[2] / n, reduced[3], reduced[4]
         diagnosed = term_grads.record([p.grad for p in term_grads.params]) if term_grads is not None else {}
-        params = [p for p in self.module.parameters() if p.grad is not None]
-        if len(clips) > 1:  # sum over this rank's clips -> mean (DDP already averaged over ranks)
-            for p in params:
-                p.grad.div_(len(clips))
-        if cfg.optimizer.grad_clip is not None:
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.optimizer.grad_clip))
-        else:
-            grad_norm = float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params])))
+        grad_norm = self._mean_and_clip_gradients(len(clips))
         skipped = nonfinite > 0 or not math.isfinite(grad_norm)
         if skipped:
             self.optimizer.zero_grad(set_to_none=True)
@@ -245,43 +215,59 @@ class Trainer:
         else:
             self.optimizer.step()
         self.scheduler.step()
-
-        agent_stepped = not skipped and not structure_only and loop_clips > 0
-        diagnostics: dict[str, Any] = {}
-        if agent_stepped:
-            progress = self.controller.progress_after(step)
-            extra = {"total_loss": total} if self.controller.needs_total_loss else {}
-            self.controller.step(loop_mean, progress, steps_done=step + 1, **extra)
-            diagnostics = self.controller.diagnostics
-            self.w_loop = broadcast_floats(self.world, [self.controller.weight])[0]
+        curriculum = self.curriculum.after_optimizer_step(
+            step, lambda values: all_reduce_sum(self.world, values), skipped=skipped,
+            structure_only=structure_only, total_loss=total)
         self.step += 1
         return {
-            "step": step,
-            "loss": total,
-            "flow": flow,
-            "pose": pose,
-            "loop": loop_mean,
-            "w_loop": w_loop,
-            "next_w_loop": self.w_loop,
-            "lr": lr,
-            "grad_norm": grad_norm,
-            "skipped": int(skipped),
-            "skipped_total": self.skipped_total,
-            "structure_only": int(structure_only),
-            "clips": self.clips_per_step,
-            "loop_clips": loop_clips,
-            "loop_pairs_per_clip": pairs / self.clips_per_step,
-            "agent_stepped": int(agent_stepped),
-            "action": diagnostics.get("action"),
-            "noise": diagnostics.get("noise"),
-            "reward": diagnostics.get("reward"),
-            "critic_loss": diagnostics.get("critic_loss"),
-            "q_value": diagnostics.get("q_value"),
+            "step": step, "loss": total, "flow": flow, "pose": pose, "loop": curriculum["loop"],
+            "w_loop": curriculum["w_loop"], "next_w_loop": curriculum["next_w_loop"], "lr": lr,
+            "grad_norm": grad_norm, "skipped": int(skipped), "skipped_total": self.skipped_total,
+            "structure_only": int(structure_only), "clips": self.clips_per_step,
+            "loop_clips": curriculum["loop_clips"], "loop_pairs_per_clip": pairs / self.clips_per_step,
+            "agent_stepped": curriculum["agent_stepped"],
+            **{key: curriculum[key] for key in ("action", "noise", "reward", "critic_loss", "q_value")},
             **{key: diagnosed.get(key) for key in DIAGNOSTIC_KEYS},
             "val_ate_mean": None,  # filled by the run loop after a validation
             "val_ate_relative_mean": None,
             "step_time": time.perf_counter() - t0,
         }
+
+    def _clip_backward(self, clip: Any, last: bool, generator: torch.Generator, structure_only: bool,
+                       w_loop: float, term_grads: Optional[TermGradients]):
+        """Forward, loss and backward of one clip (gradients accumulate); returns its ``LossTerms``."""
+        cfg = self.cfg
+        sync = contextlib.nullcontext() if (last or not self.world.distributed) else self.model.no_sync()
+        with sync:
+            outputs = self.model(**_to_device(clip.batch(), self.device), iterations=cfg.model.iterations,
+                                 patches_per_image=cfg.model.patches_per_image,
+                                 structure_only=structure_only, generator=generator)
+            targets = None if structure_only else _loop_targets(clip, self.device)
+            terms = total_loss(outputs, targets, loop_weight=w_loop,
+                               flow_weight=cfg.loss.flow_weight, pose_weight=cfg.loss.pose_weight,
+                               delta=cfg.loss.loop_delta, loop_iterations=cfg.loss.loop_iterations)
+            # the backward always runs, so every rank takes part in DDP's gradient reduction;
+            # not pre-scaled by 1/accumulation: the update operator's gradient clip (±0.01
+            # on its activations' gradients, DPVO's) is not linear in the loss scale, so
+            # each clip's gradient must be the one DPVO computes for that clip alone
+            if term_grads is None:
+                terms.total.backward()
+            else:  # the same backward, keeping the graph and the clip's factors for the split
+                with record_gradient_clip():
+                    terms.total.backward(retain_graph=True)
+                term_grads.add({"flow": terms.flow_weight * terms.flow, "pose": terms.pose_weight * terms.pose,
+                                "loop": terms.loop_weight * terms.loop})
+        return terms
+
+    def _mean_and_clip_gradients(self, clips: int) -> float:
+        """Sum over this rank's clips -> mean (DDP already averaged over ranks), then clip; the norm."""
+        params = [p for p in self.module.parameters() if p.grad is not None]
+        if clips > 1:
+            for p in params:
+                p.grad.div_(clips)
+        if self.cfg.optimizer.grad_clip is not None:
+            return float(torch.nn.utils.clip_grad_norm_(params, self.cfg.optimizer.grad_clip))
+        return float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params])))
 
     # ------------------------------------------------------------------ state
     def training_state(self, data_fingerprint: str) -> dict[str, Any]:
@@ -290,8 +276,7 @@ class Trainer:
             "step": self.step,
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
-            "controller": self.controller.state_dict(),
-            "w_loop": self.w_loop,
+            **self.curriculum.state_dict(),  # "controller", "w_loop"
             "skipped_total": self.skipped_total,
             "structure_only_steps": self.structure_only_steps,
             "clips_per_step": self.clips_per_step,
@@ -329,8 +314,7 @@ class Trainer:
                     self.scheduler.step()
         else:
             self.scheduler.load_state_dict(training["scheduler"])
-        self.controller.load_state_dict(training["controller"])
-        self.w_loop = float(training["w_loop"])
+        self.curriculum.load_state_dict(training)
         self.skipped_total = int(training["skipped_total"])
         self.structure_only_steps = int(training["structure_only_steps"])
         self.step = int(training["step"])

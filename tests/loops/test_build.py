@@ -1,7 +1,7 @@
 """End to end on small generated scenes: quality against an independent ground truth.
 
 The ground truth here is re-derived in the test (numpy + scipy, full depth maps, the reader's
-poses), independently of ``autoloop.loops.groundtruth``.
+poses), independently of ``autoloop.loops.truth.groundtruth``.
 """
 
 from pathlib import Path
@@ -15,7 +15,7 @@ from autoloop.data.synthetic import SyntheticConfig, generate
 from autoloop.data.tartanair import TartanAirSequence
 from autoloop.loops.build import main as build_main
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.store.database import LoopDatabase
 
 REPO = Path(__file__).resolve().parents[2]
 W, H, FRAMES = 256, 192, 160

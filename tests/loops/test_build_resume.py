@@ -11,7 +11,7 @@ from pathlib import Path
 from autoloop.config import load_config
 from autoloop.loops.build import main as build_main
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.store.database import LoopDatabase
 from autoloop.utils.faults import FAULT_ENV
 
 REPO = Path(__file__).resolve().parents[2]

@@ -11,7 +11,7 @@ from autoloop.testing import load_module
 from autoloop.config import load_config
 from autoloop.loops.build import LoopBuildError, main as build_main
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase, LoopDatabaseError
+from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -9,7 +9,7 @@ import pytest
 from autoloop.config import load_config
 from autoloop.loops.build import main as build_main
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase, LoopDatabaseError
+from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError
 
 REPO_CONFIGS = __import__("pathlib").Path(__file__).resolve().parents[2] / "configs"
 

@@ -12,7 +12,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from autoloop.loops.database import SCHEMA_VERSION, LoopDatabase, LoopDatabaseError, LoopPair, SequenceRecord
+from autoloop.loops.store.database import SCHEMA_VERSION, LoopDatabase, LoopDatabaseError, LoopPair, SequenceRecord
+from autoloop.loops.store.export import export_csv, export_json
 from autoloop.utils.faults import FAULT_ENV
 
 META = {"config": json.dumps({"retrieval": {"top_k": 3}}), "config_fingerprint": "abc", "algorithm_version": "1",
@@ -80,7 +81,7 @@ def test_sigkill_inside_a_write_leaves_whole_sequences(tmp_path, fatal_write):
     path = tmp_path / "loops.db"
     LoopDatabase.create(path, META).close()
     writer = textwrap.dedent(f"""
-        from autoloop.loops.database import LoopDatabase, LoopPair, SequenceRecord
+        from autoloop.loops.store.database import LoopDatabase, LoopPair, SequenceRecord
         db = LoopDatabase.open({str(path)!r})
         for k in range(10):
             name = f"seq{{k:05d}}"
@@ -135,8 +136,8 @@ def test_export_csv_and_json(tmp_path):
     path = tmp_path / "loops.db"
     with LoopDatabase.create(path, META) as db:
         db.write_sequence(SequenceRecord("s", None, "done", num_pairs=3), _pairs("s", 3))
-        db.export_csv(tmp_path / "p.csv")
-        db.export_json(tmp_path / "p.json")
+        export_csv(db, tmp_path / "p.csv")
+        export_json(db, tmp_path / "p.json")
     rows = list(csv.DictReader(open(tmp_path / "p.csv")))
     assert [(int(r["i"]), int(r["j"])) for r in rows] == [(0, 100), (1, 101), (2, 102)]
     assert float(rows[0]["gt_overlap"]) == pytest.approx(0.7)

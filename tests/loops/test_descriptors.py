@@ -7,7 +7,7 @@ from autoloop.loops.config import DescriptorConfig
 from autoloop.loops.descriptors import (GlobalDescriptor, VladSift, available_descriptors, create_descriptor, kmeans,
                                         register_descriptor, vlad_aggregate)
 from autoloop.loops.features import FrameFeatures, root_sift
-from autoloop.loops.retrieval import SimilarityCalibration
+from autoloop.loops.pipeline.retrieval import SimilarityCalibration
 
 
 def test_root_sift_is_hellinger():
@@ -100,7 +100,7 @@ def test_registry_accepts_a_third_backend():
             v = features.descriptors.astype(np.float32).mean(0)
             return v / np.linalg.norm(v)
 
-    from autoloop.loops import descriptors
+    from autoloop.loops.descriptors import base as descriptors
 
     try:
         assert "test-mean" in available_descriptors() and {"vlad-sift", "netvlad"} <= set(available_descriptors())

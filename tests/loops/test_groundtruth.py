@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from autoloop.loops.groundtruth import is_ground_truth_loop, overlap, relative_pose
+from autoloop.loops.truth.groundtruth import is_ground_truth_loop, overlap, relative_pose
 
 INTR = (100.0, 100.0, 80.0, 60.0)  # 160 x 120 images
 

@@ -16,7 +16,7 @@ from autoloop.data.synthetic.writer import plan_scene, write_scene
 from autoloop.data.tartanair import TartanAirSequence
 from autoloop.loops.build import main as build_main
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.store.database import LoopDatabase
 
 #: a narrower lens than TartanAir's (fx = 80 at 160x120): fx/fx_default = 1.5, like fx 481 vs 320
 CAMERA = (120.0, 118.0, 78.5, 61.0)
@@ -96,7 +96,7 @@ def test_without_the_file_the_database_assumes_tartanair_and_resume_notices(own_
                                                      CAMERA)) for p in pairs]
     assert max(errors) > 0.05  # the wrong camera shows: the first test's 0.02 agreement is not automatic
     shutil.copy(own_camera_root / "cam" / "P000" / "intrinsics.txt", root / "cam" / "P000" / "intrinsics.txt")
-    from autoloop.loops.database import LoopDatabaseError
+    from autoloop.loops.store.database import LoopDatabaseError
 
     with pytest.raises(LoopDatabaseError, match=r"cam/P000'?: intrinsics .* in the database, .* now"):
         build_main(cfg, root, db_path, progress=False, report=False, workers=1)

@@ -6,9 +6,9 @@ import torch
 
 from autoloop.loops.config import DescriptorConfig
 from autoloop.loops.descriptors import create_descriptor
-from autoloop.loops.efficientnet import EfficientNetB0
+from autoloop.loops.descriptors.efficientnet import EfficientNetB0
 from autoloop.loops.features import FrameFeatures
-from autoloop.loops.netvlad import NetVLADLayer, load_backbone_weights
+from autoloop.loops.descriptors.netvlad import NetVLADLayer, load_backbone_weights
 
 # facts from torchvision's efficientnet_b0 definition (EfficientNet_B0_Weights meta and module tree)
 TORCHVISION_B0_NUM_PARAMS = 5_288_548

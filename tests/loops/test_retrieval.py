@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from autoloop.loops.retrieval import Candidates, DescriptorRing, PairSuppressor, select_pairs, top_k_peaks
+from autoloop.loops.pipeline.retrieval import Candidates, DescriptorRing, PairSuppressor, select_pairs, top_k_peaks
 
 
 def _unit(x):

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from autoloop.loops.config import FeatureConfig, VerificationConfig
 from autoloop.loops.features import SiftExtractor, root_sift
-from autoloop.loops.verify import match_descriptors, verify_pair
+from autoloop.loops.pipeline.verify import match_descriptors, verify_pair
 
 K = np.array([[320.0, 0, 320], [0, 320.0, 240], [0, 0, 1]])
 INTRINSICS = (320.0, 320.0, 320.0, 240.0)
@@ -109,7 +109,7 @@ def test_match_descriptors_against_loops():
 
 
 def test_overlap_estimate_of_a_known_shift():
-    from autoloop.loops.verify import estimate_overlap
+    from autoloop.loops.pipeline.verify import estimate_overlap
 
     rng = np.random.default_rng(3)
     pts_i = rng.uniform([0, 0], [640, 480], (200, 2))

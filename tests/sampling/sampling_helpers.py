@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from autoloop.data.tartanair import TartanAirSequence
-from autoloop.loops.database import LoopDatabase, LoopPair, SequenceRecord
+from autoloop.loops.store.database import LoopDatabase, LoopPair, SequenceRecord
 
 W, H, FRAMES = 64, 48, 60
 

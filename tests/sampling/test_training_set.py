@@ -9,7 +9,7 @@ import torch
 from sampling_helpers import FRAMES, sequence_folder, write_db
 
 from autoloop.data.tartanair import TartanAirSequence
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.store.database import LoopDatabase
 from autoloop.sampling import AugmentConfig, DataError, SamplingConfig, TrainingSet
 
 ROOM, STREET = "room/room_loop_000", "street/street_loop_000"

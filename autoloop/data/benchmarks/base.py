@@ -27,15 +27,13 @@ from typing import ClassVar, Iterator, Optional
 import numpy as np
 
 from autoloop.data.image_stream import Calibration, ImagePreprocessor, parse_calibration, read_image
-from autoloop.data.trajectory_io import DatasetError, matrix_to_quaternion, quaternion_to_matrix
+from autoloop.data.trajectory_io import DatasetError
 
 __all__ = [
     "CONFIG_DIR",
     "EvalDatasetConfig",
     "BenchmarkSequence",
     "BenchmarkDataset",
-    "pose_rows_to_matrices",
-    "matrices_to_pose_rows",
 ]
 
 #: ``configs/eval`` of the repository: default configs and relative calibration paths live here.
@@ -85,21 +83,6 @@ class EvalDatasetConfig:
             raise ValueError(f"crop [top, bottom, left, right] must be >= 0, got {list(self.crop)}")
         if self.association_max_diff <= 0:
             raise ValueError(f"association_max_diff must be > 0, got {self.association_max_diff}")
-
-
-def pose_rows_to_matrices(rows: np.ndarray) -> np.ndarray:
-    """``(N, 7)`` ``[t, q_xyzw]`` -> ``(N, 4, 4)`` float64."""
-    rows = np.asarray(rows, dtype=np.float64)
-    out = np.tile(np.eye(4), (rows.shape[0], 1, 1))
-    out[:, :3, :3] = quaternion_to_matrix(rows[:, 3:])
-    out[:, :3, 3] = rows[:, :3]
-    return out
-
-
-def matrices_to_pose_rows(matrices: np.ndarray) -> np.ndarray:
-    """``(N, 4, 4)`` (or ``(N, 3, 4)``) -> ``(N, 7)`` ``[t, q_xyzw]`` float64."""
-    m = np.asarray(matrices, dtype=np.float64)
-    return np.concatenate([m[:, :3, 3], matrix_to_quaternion(m[:, :3, :3])], axis=1)
 
 
 class BenchmarkSequence:

@@ -35,11 +35,10 @@ from autoloop.data.benchmarks.base import (
     BenchmarkDataset,
     BenchmarkSequence,
     EvalDatasetConfig,
-    matrices_to_pose_rows,
-    pose_rows_to_matrices,
 )
 from autoloop.data.image_stream import Calibration
 from autoloop.data.trajectory_io import QUATERNION_TOLERANCE, DatasetError
+from autoloop.geometry.pose_rows import matrices_to_pose_rows, pose_rows_to_matrices
 
 __all__ = ["EurocConfig", "EurocSequence", "EurocDataset", "read_sensor_yaml", "read_image_csv",
            "read_groundtruth_csv", "EUROC_SEQUENCES"]

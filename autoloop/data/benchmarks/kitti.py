@@ -36,11 +36,10 @@ from autoloop.data.benchmarks.base import (
     BenchmarkDataset,
     BenchmarkSequence,
     EvalDatasetConfig,
-    matrices_to_pose_rows,
-    pose_rows_to_matrices,
 )
 from autoloop.data.image_stream import Calibration, list_images
 from autoloop.data.trajectory_io import DatasetError, read_kitti
+from autoloop.geometry.pose_rows import matrices_to_pose_rows, pose_rows_to_matrices
 
 __all__ = ["KittiConfig", "KittiSequence", "KittiDataset", "read_kitti_calib", "read_kitti_times",
            "camera_offset"]

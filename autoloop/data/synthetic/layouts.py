@@ -32,16 +32,14 @@ image before any crop), so the oracle check does not go through the reader it ch
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from autoloop.data.image_stream import Calibration
-from autoloop.data.synthetic.render import Renderer
-from autoloop.data.trajectory_io import DatasetError, matrix_to_quaternion, quaternion_to_matrix
+from autoloop.data.synthetic.output import render_frames, save_depth, write_png
+from autoloop.geometry.pose_rows import matrices_to_pose_rows, pose_rows_to_matrices
 
 __all__ = ["LAYOUTS", "NATIVE_CAMERAS", "layout_calibration", "default_sequence_name", "write_layout",
            "EUROC_T_BS", "KITTI_BASELINES", "frame_timestamps", "write_renderer_truth"]
@@ -124,17 +122,6 @@ def frame_timestamps(layout: str, frames: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------- helpers
 
 
-def _matrices(poses: np.ndarray) -> np.ndarray:
-    out = np.tile(np.eye(4), (len(poses), 1, 1))
-    out[:, :3, :3] = quaternion_to_matrix(poses[:, 3:])
-    out[:, :3, 3] = poses[:, :3]
-    return out
-
-
-def _rows(matrices: np.ndarray) -> np.ndarray:
-    return np.concatenate([matrices[:, :3, 3], matrix_to_quaternion(matrices[:, :3, :3])], axis=1)
-
-
 def _slerp_rows(poses: np.ndarray, per_interval: int) -> np.ndarray:
     """Poses densified by ``per_interval``: linear translation, spherical rotation interpolation."""
     if len(poses) < 2 or per_interval == 1:
@@ -152,45 +139,6 @@ def _slerp_rows(poses: np.ndarray, per_interval: int) -> np.ndarray:
             out.append(np.concatenate([(1 - s) * a[:3] + s * b[:3], q / np.linalg.norm(q)]))
     out.append(poses[-1])
     return np.asarray(out)
-
-
-def _write_png(path: Path, image: np.ndarray, compression: int) -> None:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
-    if not ok:
-        raise DatasetError(f"{path}: PNG encoding failed")
-    path.write_bytes(buf.tobytes())
-
-
-def _render_all(scene, calibration: Calibration, write_frame, progress: bool) -> None:
-    """Render each frame (lens image + pinhole depth) and hand it to ``write_frame(i, image, depth)``."""
-    size = scene.size
-    pinhole = Renderer(scene.world, scene.faces, scene.atlas, size[0], size[1], tuple(calibration.intrinsics))
-    lens = None
-    if calibration.has_distortion:
-        lens = Renderer(scene.world, scene.faces, scene.atlas, size[0], size[1], tuple(calibration.intrinsics),
-                        distortion=calibration.distortion)
-    frames = range(len(scene.camera_to_world))
-    if progress:
-        from tqdm import tqdm
-
-        frames = tqdm(frames, desc=scene.name, unit="frame", leave=False)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool, contextlib.closing(pinhole):
-        pending: list[concurrent.futures.Future] = []
-        for i in frames:
-            image, depth = pinhole.render(scene.camera_to_world[i])
-            if lens is not None:
-                image, _ = lens.render(scene.camera_to_world[i])
-            pending.append(pool.submit(write_frame, i, image, depth))
-            while len(pending) > 2:
-                pending.pop(0).result()
-        for future in pending:
-            future.result()
-    if lens is not None:
-        lens.close()
-
-
-def _save_depth(folder: Path, stem: str, depth: np.ndarray) -> None:
-    np.save(folder / f"{stem}.npy", depth.astype(np.float32, copy=False))
 
 
 def _fmt(values) -> str:
@@ -223,17 +171,18 @@ def _write_kitti(scene, folder: Path, calibration: Calibration, compression: int
     # the rendered camera is image_2; poses/NN.txt holds cam0: C0 = C2 [I | t_2]
     shift = np.eye(4)
     shift[:3, 3] = offsets["P2"]
-    cam0 = _matrices(scene.camera_to_world) @ shift
+    cam0 = pose_rows_to_matrices(scene.camera_to_world) @ shift
     from autoloop.utils.io import atomic_write_text
 
     poses_file.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(poses_file, "".join(_fmt(m[:3].reshape(-1)) + "\n" for m in cam0))
 
     def frame(i, image, depth):
-        _write_png(folder / "image_2" / f"{i:06d}.png", image, compression)
-        _save_depth(depth_dir, f"{i:06d}", depth)
+        write_png(folder / "image_2" / f"{i:06d}.png", image, compression)
+        save_depth(depth_dir, f"{i:06d}", depth)
 
-    _render_all(scene, calibration, frame, progress)
+    render_frames(scene, calibration.intrinsics, frame, progress,
+                  distortion=calibration.distortion if calibration.has_distortion else None)
     return [f"{i:06d}" for i in range(len(stamps))]
 
 
@@ -265,7 +214,7 @@ def _write_euroc(scene, folder: Path, calibration: Calibration, compression: int
         "         0.0, 0.0, 0.0, 1.0]\n"
     )
     # ground truth = body poses T_W_B = T_W_C T_BS^-1 at 200 Hz (frame poses plus interpolated rows)
-    body = _rows(_matrices(scene.camera_to_world) @ np.linalg.inv(EUROC_T_BS))
+    body = matrices_to_pose_rows(pose_rows_to_matrices(scene.camera_to_world) @ np.linalg.inv(EUROC_T_BS))
     dense = _slerp_rows(body, _EUROC_GT_PER_FRAME)
     step = _EUROC_FRAME_NS // _EUROC_GT_PER_FRAME
     gt_stamps = stamps[0] + np.arange(len(dense), dtype=np.int64) * step
@@ -281,10 +230,11 @@ def _write_euroc(scene, folder: Path, calibration: Calibration, compression: int
 
     def frame(i, image, depth):
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)  # EuRoC cameras are monochrome
-        _write_png(cam / "data" / f"{stamps[i]}.png", grey, compression)
-        _save_depth(depth_dir, str(stamps[i]), depth)
+        write_png(cam / "data" / f"{stamps[i]}.png", grey, compression)
+        save_depth(depth_dir, str(stamps[i]), depth)
 
-    _render_all(scene, calibration, frame, progress)
+    render_frames(scene, calibration.intrinsics, frame, progress,
+                  distortion=calibration.distortion if calibration.has_distortion else None)
     return [str(t) for t in stamps]
 
 
@@ -302,10 +252,11 @@ def _write_tum(scene, folder: Path, calibration: Calibration, compression: int, 
         + "".join(f"{t:.4f} " + " ".join(f"{v:.12f}" for v in p) + "\n" for t, p in zip(stamps, scene.camera_to_world)))
 
     def frame(i, image, depth):
-        _write_png(folder / "rgb" / f"{names[i]}.png", image, compression)
-        _save_depth(depth_dir, names[i], depth)
+        write_png(folder / "rgb" / f"{names[i]}.png", image, compression)
+        save_depth(depth_dir, names[i], depth)
 
-    _render_all(scene, calibration, frame, progress)
+    render_frames(scene, calibration.intrinsics, frame, progress,
+                  distortion=calibration.distortion if calibration.has_distortion else None)
     return names
 
 
@@ -321,17 +272,18 @@ def _write_icl(scene, folder: Path, calibration: Calibration, compression: int, 
     # ICL-NUIM's ground truth keeps the renderer's y-up camera in a y-flipped world: F C F
     flip = np.eye(4)
     flip[:3, :3] = _FLIP_Y
-    stored = _rows(flip @ _matrices(scene.camera_to_world) @ flip)
+    stored = matrices_to_pose_rows(flip @ pose_rows_to_matrices(scene.camera_to_world) @ flip)
     (folder / ground_truth_name(name)).write_text(
         "".join(f"{i} " + " ".join(f"{v:.12f}" for v in p) + "\n" for i, p in enumerate(stored)))
 
     def frame(i, image, depth):
-        _write_png(folder / "rgb" / f"{i}.png", image, compression)
+        write_png(folder / "rgb" / f"{i}.png", image, compression)
         millimetres5 = np.clip(np.round(depth * 5000.0), 0, 65535).astype(np.uint16)  # ICL-NUIM: 5000 per metre
-        _write_png(folder / "depth" / f"{i}.png", millimetres5, compression)
-        _save_depth(depth_dir, str(i), depth)
+        write_png(folder / "depth" / f"{i}.png", millimetres5, compression)
+        save_depth(depth_dir, str(i), depth)
 
-    _render_all(scene, calibration, frame, progress)
+    render_frames(scene, calibration.intrinsics, frame, progress,
+                  distortion=calibration.distortion if calibration.has_distortion else None)
     return [str(i) for i in range(n)]
 
 

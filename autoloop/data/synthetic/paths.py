@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from autoloop.data.trajectory_io import matrix_to_quaternion, quaternion_to_matrix
+from autoloop.geometry.pose_rows import matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = ["generate_path", "fit_trajectory", "poses_from_heading", "path_positions_2d"]
 

@@ -31,7 +31,7 @@ import numpy as np
 from autoloop.data.synthetic.textures import MIP_LEVELS, TextureAtlas
 from autoloop.data.synthetic.world import FaceTable, World
 from autoloop.data.image_stream import distort_normalized, undistort_normalized
-from autoloop.data.trajectory_io import quaternion_to_matrix
+from autoloop.geometry.pose_rows import quaternion_to_matrix
 
 __all__ = ["Renderer"]
 

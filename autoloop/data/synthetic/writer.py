@@ -20,15 +20,12 @@ folder is either complete or absent; a rerun with the same config skips finished
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
 import dataclasses
 import math
 import os
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import yaml
 
@@ -41,6 +38,7 @@ from autoloop.data.synthetic.layouts import (
     write_layout,
     write_renderer_truth,
 )
+from autoloop.data.synthetic.output import render_frames, write_png
 from autoloop.data.synthetic.paths import fit_trajectory, generate_path
 from autoloop.data.synthetic.render import Renderer
 from autoloop.data.synthetic.truth import depth_stems
@@ -105,7 +103,7 @@ def _sequence_folder(out_dir: Path, cfg: SyntheticConfig, name: str) -> Path:
 def _trajectory_poses(cfg: SyntheticConfig) -> np.ndarray:
     """The poses of ``cfg.trajectory_file`` (strided, at most ``cfg.frames``), placed in the world."""
     if cfg.trajectory_format == "euroc":
-        from autoloop.data.benchmarks.base import matrices_to_pose_rows, pose_rows_to_matrices
+        from autoloop.geometry.pose_rows import matrices_to_pose_rows, pose_rows_to_matrices
         from autoloop.data.benchmarks.euroc import read_groundtruth_csv
         from autoloop.data.synthetic.layouts import EUROC_T_BS
 
@@ -164,36 +162,16 @@ def _existing_matches(folder: Path, cfg: SyntheticConfig, index: int) -> bool:
     return isinstance(meta, dict) and all(meta.get(k) == want[k] for k in ("generator_version", "index", "config"))
 
 
-def _write_png(path: Path, image: np.ndarray, compression: int) -> None:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression,
-                                           cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP])
-    if not ok:
-        raise DatasetError(f"{path}: PNG encoding failed")
-    path.write_bytes(buf.tobytes())
-
-
 def write_scene(scene: Scene, folder: Path, png_compression: int = 1, progress: bool = False) -> None:
     """Render every frame of ``scene`` into ``folder`` (not atomic; see :func:`generate_sequence`)."""
     (folder / "image_left").mkdir(parents=True)
     (folder / "depth_left").mkdir()
-    renderer = scene.renderer()
-    frames = range(len(scene.camera_to_world))
-    if progress:
-        from tqdm import tqdm
 
-        frames = tqdm(frames, desc=scene.name, unit="frame", leave=False)
-    # PNG encoding releases the GIL: overlap it with rendering the next frame
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool, contextlib.closing(renderer):
-        pending: list[concurrent.futures.Future] = []
-        for i in frames:
-            image, depth = renderer.render(scene.camera_to_world[i])
-            pending.append(pool.submit(_write_png, folder / "image_left" / f"{i:06d}_left.png", image,
-                                       png_compression))
-            np.save(folder / "depth_left" / f"{i:06d}_left_depth.npy", depth)
-            while len(pending) > 2:
-                pending.pop(0).result()
-        for future in pending:
-            future.result()
+    def frame(i: int, image: np.ndarray, depth: np.ndarray) -> None:
+        write_png(folder / "image_left" / f"{i:06d}_left.png", image, png_compression)
+        np.save(folder / "depth_left" / f"{i:06d}_left_depth.npy", depth)
+
+    render_frames(scene, scene.intrinsics, frame, progress)
     (folder / "pose_left.txt").write_text(format_tartanair_rows(scene.camera_to_world))
 
 

@@ -58,7 +58,7 @@ def _exit_with_parent(parent: int, period: float = 0.5) -> None:
 def _init_worker(name: str, path: str, features: FeatureConfig, parent: int) -> None:
     import cv2
 
-    from autoloop.loops.sources import LoopSequence
+    from autoloop.loops.pipeline.sources import LoopSequence
 
     _exit_with_parent(parent)
     cv2.setNumThreads(1)

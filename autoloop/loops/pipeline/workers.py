@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.database import LoopDatabase, LoopDatabaseError, SequenceRecord
+from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError, SequenceRecord
 
 __all__ = ["CALIBRATION_KEY", "Progress", "run_sequence", "run_processes", "record_failure"]
 
@@ -32,9 +32,9 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
     """Process one sequence and write it to the database; report through ``emit``."""
     from autoloop.config import from_dict
     from autoloop.data.trajectory_io import DatasetError
-    from autoloop.loops.descriptors import create_descriptor
-    from autoloop.loops.pipeline import process_sequence
-    from autoloop.loops.sources import BadFrameError, LoopSequence
+    from autoloop.loops.descriptors.base import create_descriptor
+    from autoloop.loops.pipeline.stages import process_sequence
+    from autoloop.loops.pipeline.sources import BadFrameError, LoopSequence
     from autoloop.utils.faults import fault_point
 
     name = job["name"]
@@ -50,7 +50,7 @@ def run_sequence(job: dict, emit: Callable[[tuple], None]) -> None:
     try:
         seq = LoopSequence(name, job["path"])
         emit(("start", name, len(seq)))
-        from autoloop.loops.retrieval import SimilarityCalibration
+        from autoloop.loops.pipeline.retrieval import SimilarityCalibration
 
         state = dict(job["state"])
         calibration = SimilarityCalibration.from_array(state.pop(CALIBRATION_KEY, [0.0, 1.0]))

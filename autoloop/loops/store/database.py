@@ -28,7 +28,7 @@ the root, ``bad_frames.path`` the file under the root), so a database moves with
 says the sequence has its own ``intrinsics.txt``; ``intrinsics`` are the ones used either way.
 
 Poses are ``[tx, ty, tz, qx, qy, qz, qw]`` of ``T_ij = (T_w_ci)^-1 · T_w_cj`` (camera j in
-camera i's frame; see ``autoloop.loops.groundtruth``). A sequence's pairs, bad frames and
+camera i's frame; see ``autoloop.loops.truth.groundtruth``). A sequence's pairs, bad frames and
 status row are written in one transaction, so a crash or Ctrl-C at any moment leaves a valid
 database holding whole sequences only; a rerun redoes the sequences that are not 'done'.
 """
@@ -47,7 +47,7 @@ from typing import Iterator, Optional, Sequence
 import numpy as np
 
 from autoloop.errors import AutoLoopError
-from autoloop.loops.records import _JSON_COLUMNS, _PAIR_COLUMNS, _POSE, _SEQ_COLUMNS, LoopPair, SequenceRecord
+from autoloop.loops.store.records import _JSON_COLUMNS, _PAIR_COLUMNS, _POSE, _SEQ_COLUMNS, LoopPair, SequenceRecord
 
 __all__ = ["SCHEMA_VERSION", "LoopDatabaseError", "LoopPair", "SequenceRecord", "LoopDatabase"]
 
@@ -134,7 +134,7 @@ class LoopDatabase:
             existing = None
             try:
                 existing = cls.open(path)
-                existing._check_compatible(meta)
+                existing.check_compatible(meta)
                 return existing
             except LoopDatabaseError as err:
                 if existing is not None:
@@ -196,12 +196,12 @@ class LoopDatabase:
                 f"{self.path}: database schema version {version}, this code reads version {SCHEMA_VERSION}"
             )
 
-    def _check_compatible(self, meta: dict) -> None:
+    def check_compatible(self, meta: dict) -> None:
         mine = self.meta
         if mine.get("config_fingerprint") != meta.get("config_fingerprint"):
             old = json.loads(mine.get("config", "{}"))
             new = json.loads(meta.get("config", "{}"))
-            diff = _dict_diff(old, new)
+            diff = dict_diff(old, new)
             raise LoopDatabaseError(
                 f"{self.path}: built with a different configuration ({'; '.join(diff[:6]) or 'fingerprint differs'})"
             )
@@ -290,7 +290,7 @@ class LoopDatabase:
         if clauses:
             query += " WHERE " + " AND ".join(clauses)
         for row in self._conn.execute(query + " ORDER BY sequence, i, j", args):
-            yield LoopPair.from_row(row)
+            yield LoopPair.from_row(dict(zip(_PAIR_COLUMNS, row)))
 
     def pairs_of(self, sequence: str) -> list[LoopPair]:
         """All pairs of one sequence, ordered by (i, j)."""
@@ -369,26 +369,13 @@ class LoopDatabase:
         with self.transaction() as conn:
             conn.execute("UPDATE sequences SET timing = ? WHERE name = ?", (json.dumps(timing), name))
 
-    # ------------------------------------------------------------------ export
-    def export_csv(self, path: str | Path) -> Path:
-        """All pairs as CSV (see :func:`autoloop.loops.export.export_csv`)."""
-        from autoloop.loops.export import export_csv
 
-        return export_csv(self, path)
-
-    def export_json(self, path: str | Path) -> Path:
-        """Meta, sequences and pairs as one JSON document (see :func:`autoloop.loops.export.export_json`)."""
-        from autoloop.loops.export import export_json
-
-        return export_json(self, path)
-
-
-def _dict_diff(old, new, prefix: str = "") -> list[str]:
+def dict_diff(old, new, prefix: str = "") -> list[str]:
     """Human-readable ``key: old -> new`` differences of two nested dicts."""
     out = []
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
-            out += _dict_diff(old.get(key), new.get(key), f"{prefix}.{key}" if prefix else key)
+            out += dict_diff(old.get(key), new.get(key), f"{prefix}.{key}" if prefix else key)
     elif old != new:
         out.append(f"{prefix}: {old!r} in the database, {new!r} now")
     return out

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Optional, TextIO
 
-from autoloop.loops.database import LoopDatabase
+from autoloop.loops.store.database import LoopDatabase
 
 __all__ = ["print_report", "report_text", "plot_pairs_per_scene", "aggregate_quality"]
 

@@ -11,7 +11,7 @@
    shares only a corner of i is the same place, but not a loop by the overlap definition).
 
 The relative pose is stored in the same convention as the ground truth
-(``autoloop.loops.groundtruth.relative_pose``): ``T_ij``, the pose of camera j in camera i's
+(``autoloop.loops.truth.groundtruth.relative_pose``): ``T_ij``, the pose of camera j in camera i's
 frame, ``[tx, ty, tz, qx, qy, qz, qw]``; its translation has unit norm (scale is unknown
 from two views).
 """
@@ -23,10 +23,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from autoloop.geometry.pose_rows import matrices_to_pose_rows
 from autoloop.loops.config import VerificationConfig
 from autoloop.loops.features import FrameFeatures, root_sift
 
-__all__ = ["Verification", "match_descriptors", "verify_pair", "matrix_to_pose7", "estimate_overlap"]
+__all__ = ["Verification", "match_descriptors", "verify_pair", "estimate_overlap"]
 
 
 @dataclass(frozen=True)
@@ -55,16 +56,6 @@ class Verification:
     model: str
     overlap_estimate: float = 0.0
     geometric: bool = False
-
-
-def matrix_to_pose7(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
-    """``[tx, ty, tz, qx, qy, qz, qw]`` (Hamilton, scalar last) of a rotation and translation."""
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(np.asarray(rotation, np.float64)).as_quat()  # x, y, z, w
-    if q[3] < 0:  # one canonical sign
-        q = -q
-    return np.concatenate([np.asarray(translation, np.float64).reshape(3), q])
 
 
 def _best_two(sim, dim: int):
@@ -193,7 +184,8 @@ def verify_pair(feat_i: FrameFeatures, feat_j: FrameFeatures, intrinsics: Option
             t = t.reshape(3)
             t_ij = -R.T @ t
             norm = np.linalg.norm(t_ij)
-            pose = matrix_to_pose7(R.T, t_ij / norm if norm > 0 else t_ij)
+            unit_t = (t_ij / norm if norm > 0 else t_ij).reshape(3, 1)
+            pose = matrices_to_pose_rows(np.concatenate([R.T, unit_t], axis=1))
     else:
         F, mask = cv2.findFundamentalMat(pts_i, pts_j, cv2.FM_RANSAC, cfg.ransac_threshold, cfg.ransac_confidence)
         if F is None or mask is None:

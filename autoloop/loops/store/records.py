@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Optional, Sequence
+from typing import Any, Mapping, Optional
 
 import numpy as np
 
-__all__ = ["LoopPair", "SequenceRecord"]
+__all__ = ["LoopPair", "SequenceRecord", "PAIR_COLUMNS"]
 
 _POSE = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
-_PAIR_COLUMNS = (["sequence", "i", "j", "similarity", "num_inliers", "inlier_ratio", "num_matches"]
-                 + [f"rel_{c}" for c in _POSE] + [f"gt_{c}" for c in _POSE] + ["gt_overlap", "overlap_estimate"])
+_REL_COLUMNS = tuple(f"rel_{c}" for c in _POSE)
+_GT_COLUMNS = tuple(f"gt_{c}" for c in _POSE)
+_SCALAR_COLUMNS = ("sequence", "i", "j", "similarity", "num_inliers", "inlier_ratio", "num_matches")
+#: the columns of the ``pairs`` table, in their SQL order
+PAIR_COLUMNS = list(_SCALAR_COLUMNS + _REL_COLUMNS + _GT_COLUMNS + ("gt_overlap", "overlap_estimate"))
+_PAIR_COLUMNS = PAIR_COLUMNS
 
 
 @dataclass(frozen=True)
@@ -37,21 +41,34 @@ class LoopPair:
     gt_overlap: Optional[float] = None
     overlap_estimate: Optional[float] = None
 
-    def row(self) -> tuple:
-        def pose(p):
-            return tuple(float(v) for v in p) if p is not None else (None,) * 7
+    def columns(self) -> dict[str, Any]:
+        """The pair as a row of the ``pairs`` table: column name -> SQL value."""
+        def pose(names, p):
+            return dict(zip(names, (float(v) for v in p) if p is not None else (None,) * 7))
 
-        return ((self.sequence, int(self.i), int(self.j), float(self.similarity), int(self.num_inliers),
-                 float(self.inlier_ratio), int(self.num_matches)) + pose(self.relative_pose)
-                + pose(self.gt_relative_pose) + (None if self.gt_overlap is None else float(self.gt_overlap),
-                                                 None if self.overlap_estimate is None else float(self.overlap_estimate)))
+        def optional(v):
+            return None if v is None else float(v)
+
+        return {"sequence": self.sequence, "i": int(self.i), "j": int(self.j), "similarity": float(self.similarity),
+                "num_inliers": int(self.num_inliers), "inlier_ratio": float(self.inlier_ratio),
+                "num_matches": int(self.num_matches), **pose(_REL_COLUMNS, self.relative_pose),
+                **pose(_GT_COLUMNS, self.gt_relative_pose), "gt_overlap": optional(self.gt_overlap),
+                "overlap_estimate": optional(self.overlap_estimate)}
+
+    def row(self) -> tuple:
+        """The values of :meth:`columns` in ``PAIR_COLUMNS`` order (for ``INSERT``)."""
+        values = self.columns()
+        return tuple(values[c] for c in PAIR_COLUMNS)
 
     @staticmethod
-    def from_row(row: Sequence) -> "LoopPair":
-        rel = None if row[7] is None else np.array(row[7:14], np.float64)
-        gt = None if row[14] is None else np.array(row[14:21], np.float64)
-        return LoopPair(row[0], int(row[1]), int(row[2]), float(row[3]), int(row[4]), float(row[5]),
-                        int(row[6]), rel, gt, row[21], row[22])
+    def from_row(row: Mapping[str, Any]) -> "LoopPair":
+        """The pair of a table row given by column name (``dict(zip(PAIR_COLUMNS, values))``)."""
+        def pose(names):
+            return None if row[names[0]] is None else np.array([row[c] for c in names], np.float64)
+
+        return LoopPair(row["sequence"], int(row["i"]), int(row["j"]), float(row["similarity"]),
+                        int(row["num_inliers"]), float(row["inlier_ratio"]), int(row["num_matches"]),
+                        pose(_REL_COLUMNS), pose(_GT_COLUMNS), row["gt_overlap"], row["overlap_estimate"])
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from autoloop.loops.config import DescriptorConfig
-from autoloop.loops.descriptors import GlobalDescriptor, kmeans, register_descriptor
-from autoloop.loops.efficientnet import EfficientNetB0, stage_channels
+from autoloop.loops.descriptors.base import GlobalDescriptor, kmeans, register_descriptor
+from autoloop.loops.descriptors.efficientnet import EfficientNetB0, stage_channels
 from autoloop.loops.features import FrameFeatures
 
 __all__ = ["NetVLADLayer", "NetVladEfficientNet", "load_backbone_weights"]

@@ -28,15 +28,17 @@ by the report as ``GT_LOOP_DEFINITION``): a pair (i, j), i < j, with
 
 from __future__ import annotations
 
+import collections
 from typing import Optional, Sequence
 
 import numpy as np
 
+from autoloop.geometry.pose_rows import matrices_to_pose_rows, pose_rows_to_matrices
+
 __all__ = [
+    "DepthCache",
     "GT_LOOP_DEFINITION",
     "is_ground_truth_loop",
-    "pose7_to_matrix",
-    "matrix_to_pose7",
     "relative_pose",
     "pixel_grid",
     "overlap",
@@ -58,33 +60,10 @@ def is_ground_truth_loop(i: int, j: int, overlap_ij: Optional[float], min_frame_
     return (j - i) >= min_frame_gap and overlap_ij >= min_overlap
 
 
-def pose7_to_matrix(pose: np.ndarray) -> np.ndarray:
-    """``(..., 4, 4)`` homogeneous matrices of ``(..., 7)`` poses ``[t, q(xyzw)]``."""
-    from scipy.spatial.transform import Rotation
-
-    pose = np.asarray(pose, np.float64)
-    flat = pose.reshape(-1, 7)
-    m = np.tile(np.eye(4), (flat.shape[0], 1, 1))
-    m[:, :3, :3] = Rotation.from_quat(flat[:, 3:]).as_matrix()  # normalises the quaternion
-    m[:, :3, 3] = flat[:, :3]
-    return m.reshape(pose.shape[:-1] + (4, 4))
-
-
-def matrix_to_pose7(m: np.ndarray) -> np.ndarray:
-    """``(..., 7)`` poses of ``(..., 4, 4)`` matrices, quaternion with ``qw >= 0``."""
-    from scipy.spatial.transform import Rotation
-
-    m = np.asarray(m, np.float64)
-    flat = m.reshape(-1, 4, 4)
-    q = Rotation.from_matrix(flat[:, :3, :3]).as_quat()
-    q = np.where(q[:, 3:4] < 0, -q, q)
-    return np.concatenate([flat[:, :3, 3], q], axis=1).reshape(m.shape[:-2] + (7,))
-
-
 def relative_pose(T_w_ci: np.ndarray, T_w_cj: np.ndarray) -> np.ndarray:
     """``T_ij = (T_w_ci)^-1 · T_w_cj`` as ``(..., 7)``, from camera_to_world ``(..., 7)`` poses."""
-    Mi, Mj = pose7_to_matrix(T_w_ci), pose7_to_matrix(T_w_cj)
-    return matrix_to_pose7(np.linalg.inv(Mi) @ Mj)
+    Mi, Mj = pose_rows_to_matrices(T_w_ci), pose_rows_to_matrices(T_w_cj)
+    return matrices_to_pose_rows(np.linalg.inv(Mi) @ Mj)
 
 
 def pixel_grid(height: int, width: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +99,7 @@ def overlap(depth_i: np.ndarray, depth_j: np.ndarray, T_w_ci: np.ndarray, T_w_cj
     n_valid = int(valid.sum())
     u, v, z = u[valid], v[valid], z[valid]
     pts_i = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], axis=1)
-    T_ji = np.linalg.inv(pose7_to_matrix(T_w_cj)) @ pose7_to_matrix(T_w_ci)  # camera i -> camera j
+    T_ji = np.linalg.inv(pose_rows_to_matrices(T_w_cj)) @ pose_rows_to_matrices(T_w_ci)  # camera i -> camera j
     pts_j = pts_i @ T_ji[:3, :3].T + T_ji[:3, 3]
     zj = pts_j[:, 2]
     front = zj > 1e-6
@@ -136,3 +115,21 @@ def overlap(depth_i: np.ndarray, depth_j: np.ndarray, T_w_ci: np.ndarray, T_w_cj
     observed = depth_j[row[inside], col[inside]].astype(np.float64)
     agree = np.isfinite(observed) & (np.abs(zj[inside] - observed) <= depth_tolerance * observed)
     return float(agree.sum()) / n_valid
+
+
+class DepthCache:
+    """Small LRU of full-resolution depth maps read from disk (``seq.load_depth(frame)``)."""
+
+    def __init__(self, seq, size: int = 8):
+        self.seq, self.size = seq, size
+        self._items: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
+
+    def get(self, frame: int) -> np.ndarray:
+        if frame in self._items:
+            self._items.move_to_end(frame)
+            return self._items[frame]
+        depth = self.seq.load_depth(frame)
+        self._items[frame] = depth
+        if len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return depth

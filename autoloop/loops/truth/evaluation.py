@@ -1,7 +1,7 @@
 """Precision and recall of a sequence's verified pairs against ground-truth loops.
 
 * **Precision**: the fraction of verified pairs (with a ground-truth overlap) that are
-  ground-truth loops (``autoloop.loops.groundtruth.is_ground_truth_loop``).
+  ground-truth loops (``autoloop.loops.truth.groundtruth.is_ground_truth_loop``).
 * **Recall** (per query frame): query frames j are sampled every ``recall_query_stride``
   frames; j is a *loop query* when some frame i in its retrieval window
   ``[j - buffer_size, j - min_frame_gap]`` makes (i, j) a ground-truth loop. It is recalled
@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from autoloop.geometry.pose_rows import pose_rows_to_matrices
 from autoloop.loops.config import LoopConfig
-from autoloop.loops.groundtruth import is_ground_truth_loop, overlap, pose7_to_matrix
+from autoloop.loops.truth.groundtruth import is_ground_truth_loop, overlap
 
 __all__ = ["evaluate_sequence", "LoopQueryFinder", "COARSE_MIN", "RECALL_DEFINITION"]
 
@@ -55,10 +56,10 @@ class LoopQueryFinder:
     """
 
     def __init__(self, seq, cfg: LoopConfig, factor: int):
-        from autoloop.loops.pipeline import DepthCache
+        from autoloop.loops.truth.groundtruth import DepthCache
 
         self.seq, self.cfg, self.factor = seq, cfg, factor
-        self.T_wc = pose7_to_matrix(seq.camera_to_world)  # (N, 4, 4)
+        self.T_wc = pose_rows_to_matrices(seq.camera_to_world)  # (N, 4, 4)
         self.T_cw = np.linalg.inv(self.T_wc)
         self.cache = DepthCache(seq)
         self.checked: list[int] = []
