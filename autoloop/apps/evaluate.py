@@ -6,6 +6,9 @@
     python scripts/eval.py --dataset tartanair --root data/tartanair_test --split test --weights dpvo.pth
     python scripts/eval.py --dataset tartanair --root data/synthetic --sequences room_loop_000 --oracle --trials 1
     python scripts/eval.py --dataset tartanair --root data/heldout --baseline constant-velocity --trials 1
+    torchrun --nproc_per_node 4 scripts/eval.py --dataset kitti ... --distributed     # 4 processes, one results
+    python scripts/eval.py --dataset kitti ... --shard 2/8 --out runs/part2            # a scheduler array task
+    python scripts/eval.py --dataset kitti ... --merge runs/part* --out runs/eval_kitti # gather the parts
 
 Writes into --out: per-sequence trajectories (TUM, one per trial), results.json, results.csv,
 results.md (the paper's table with DPVO's and AutoLoop's published numbers) and top-view PNGs.
@@ -52,6 +55,13 @@ def build_parser():
     p.add_argument("--no-plots", action="store_true", help="no PNG plots")
     p.add_argument("--no-resume", action="store_true", help="rerun trials whose files exist")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parts = p.add_argument_group("evaluating in parts (autoloop/eval/shards.py)")
+    parts.add_argument("--shard", default=None, metavar="K/N",
+                       help="run only shard K of N of the (sequence, trial) units; gather with --merge")
+    parts.add_argument("--distributed", action="store_true",
+                       help="under torchrun: rank r runs shard r/W into --out, then rank 0 writes the results")
+    parts.add_argument("--merge", type=Path, nargs="+", default=None, metavar="DIR",
+                       help="gather the trials of these shard folders into --out and write the results")
     return p
 
 
@@ -74,8 +84,17 @@ def cli(argv=None) -> int:
             dataset_overrides=dataset_overrides, stride=args.stride, oracle=args.oracle,
             baseline=args.baseline, device=args.device, max_frames=args.max_frames, plots=not args.no_plots,
             resume=not args.no_resume,
-            progress=not args.no_progress)
-        run = eval_main(config)
+            progress=not args.no_progress, shard=args.shard)
+        if args.distributed or args.merge:
+            from autoloop.eval.shards import evaluate_distributed, merge_shards
+
+            run = evaluate_distributed(config) if args.distributed else merge_shards(config, args.merge)
+            if run is None:  # a rank other than 0: rank 0 writes the results
+                return 0
+        else:
+            run = eval_main(config)
+        if config.shard is not None:
+            return 1 if any(t.status != "ok" for s in run.sequences for t in s.trials) else 0
         return 1 if any(s.status != "ok" for s in run.sequences) else 0
 
     return run_cli(body, interrupted_message="interrupted: finished trials are saved; rerun the same command "

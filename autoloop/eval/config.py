@@ -64,6 +64,9 @@ class EvalConfig:
     progress: bool = True
     #: published methods shown beside this run in results.md
     table_methods: list[str] = field(default_factory=lambda: ["DPVO", "AutoLoop"])
+    #: "K/N": run only shard K of N of the (sequence, trial) units and write no results files
+    #: (autoloop.eval.shards gathers them); None: every unit
+    shard: Optional[str] = None
 
     def __post_init__(self):
         if self.baseline is not None and self.baseline not in ("constant-velocity",):
@@ -74,5 +77,9 @@ class EvalConfig:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
         if self.stride is not None and self.stride < 1:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
+        if self.shard is not None:
+            from autoloop.utils.cli import parse_shard
+
+            parse_shard(self.shard)
         if self.max_frames is not None and self.max_frames < 8:
             raise ValueError(f"max_frames must be >= 8 (VO initialises on 8 frames), got {self.max_frames}")

@@ -30,6 +30,7 @@ import json
 import time
 import traceback
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -312,7 +313,9 @@ def _plot_best_trial(config: EvalConfig, seq_result: SequenceResult, gt_path: Pa
         _log(f"[{seq_result.name}] plot failed: {err}")
 
 
-def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path) -> SequenceResult:
+def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg, out: Path,
+                       trials: Optional[list[int]] = None) -> SequenceResult:
+    """Every trial of sequence ``name`` (or those of ``trials``, a shard's), resumed or run, and scored."""
     seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
     max_diff = float(ds_config.association_max_diff)
     try:
@@ -323,8 +326,10 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
         return seq_result
     gt_path, indices = prepared[2], prepared[1]
     fingerprint = _fingerprint(config, vo_cfg, ds_config, name, len(indices))
-    for k in range(config.trials):
+    for k in (range(config.trials) if trials is None else trials):
         seq_result.trials.append(_evaluate_trial(config, ds_config, name, k, prepared, fingerprint, net, vo_cfg, out))
+    if trials is not None:  # a shard: its trials are gathered with the others' (autoloop.eval.shards)
+        return seq_result
     seq_result.evo_command = evo_command(gt_path.relative_to(out), Path(seq_result.trials[0].trajectory), max_diff)
     seq_result.finalize()
     if config.plots and seq_result.ok_trials:
@@ -356,6 +361,8 @@ def main(config: EvalConfig) -> RunResult:
                     oracle=config.oracle, baseline=config.baseline, device=str(config.device),
                     precision=compute_precision(config, vo_cfg), trials=config.trials, seed=config.seed, stride=ds_config.stride,
                     config={"eval": to_dict(config), "vo": to_dict(vo_cfg), "dataset": to_dict(ds_config)})
+    if config.shard is not None:
+        return _run_shard(config, ds, ds_config, names, net, vo_cfg, out, run)
     for name in names:
         run.sequences.append(_evaluate_sequence(config, ds, ds_config, name, net, vo_cfg, out))
         write_results(run, out, tuple(config.table_methods))  # after every sequence: a crash keeps what is done
@@ -369,3 +376,19 @@ def main(config: EvalConfig) -> RunResult:
         _log(RANDOM_WEIGHTS_WARNING)
     return run
 
+
+def _run_shard(config: EvalConfig, ds, ds_config, names, net, vo_cfg, out: Path, run: RunResult) -> RunResult:
+    """The units of shard ``config.shard``; a manifest instead of the results files."""
+    from autoloop.eval.shards import shard_units, write_manifest
+    from autoloop.utils.cli import parse_shard
+
+    shard = parse_shard(config.shard)
+    units = shard_units(names, config.trials, *shard)
+    _log(f"shard {config.shard}: {sum(len(v) for v in units.values())} of {len(names) * config.trials} "
+         f"(sequence, trial) units")
+    for name in names:
+        if name in units:
+            run.sequences.append(_evaluate_sequence(config, ds, ds_config, name, net, vo_cfg, out, units[name]))
+    manifest = write_manifest(out, shard, run.sequences)
+    _log(f"shard {config.shard} done: {manifest}; gather with eval.py ... --merge (or --distributed)")
+    return run

@@ -176,12 +176,13 @@ def _open_database(out: Path, meta: dict, force: bool, root, found, sequences) -
     from autoloop.loops.pipeline.sources import discover_sequences
 
     db = LoopDatabase.create(out, meta, force=force)
-    if db.meta.get("shard") != meta.get("shard") and not force:
+    held = db.meta.get("shard")
+    if held != meta.get("shard") and not force:
         db.close()
-        raise LoopDatabaseError(f"{out}: holds shard {db.meta.get('shard') or 'none (a whole build)'}, this run builds "
+        raise LoopDatabaseError(f"{out}: holds shard {held or 'none (a whole build)'}, this run builds "
                                 f"shard {meta.get('shard') or 'none (a whole build)'}; use another --out, or --force")
     problems, moved_from = check_data(db, root, found if sequences is None else discover_sequences(root))
-    if (problems or db.meta.get("shard") != meta.get("shard")) and force:
+    if (problems or held != meta.get("shard")) and force:
         db.close()
         LoopDatabase.remove(out)
         db = LoopDatabase.create(out, meta)

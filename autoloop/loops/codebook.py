@@ -128,7 +128,9 @@ def load_or_fit(db: LoopDatabase, descriptor, found, cfg: LoopConfig, skip_bad: 
                              "codebook it was started with; use a new --out)")
     if not state and given is not None:
         log.write(f"codebook and calibration from {source}")
-        _store_codebook(db, given, seconds=None)
+        with LoopDatabase.open(source) as other:  # the fitting time travels with the codebook
+            seconds = other.meta.get("codebook_time_s")
+        _store_codebook(db, given, seconds=None if seconds is None else float(seconds))
         state = given
     if state:
         descriptor.load_state({k: v for k, v in state.items() if k != CALIBRATION_KEY})

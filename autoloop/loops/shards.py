@@ -12,25 +12,14 @@ names it, so a merge can tell.
 from __future__ import annotations
 
 import hashlib
-import re
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from autoloop.utils.cli import parse_shard
+
 __all__ = ["parse_shard", "shard_sequences", "shard_file", "codebook_digest", "frame_count"]
-
-_SHARD = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"K/N"`` (0 <= K < N) -> ``(K, N)``; ValueError naming the value otherwise."""
-    match = _SHARD.match(str(text))
-    if not match or not 0 <= int(match.group(1)) < int(match.group(2)):
-        raise ValueError(f"--shard {text!r}: expected K/N with 0 <= K < N, e.g. 0/4 (SLURM: "
-                         f"$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)")
-    return int(match.group(1)), int(match.group(2))
-
 
 def frame_count(folder: Path) -> int:
     """Frames of a TartanAir-layout sequence folder (``image_left/*.png``)."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import threading
@@ -34,12 +35,25 @@ __all__ = [
     "input_errors",
     "limit_blas_threads",
     "make_parser",
+    "parse_shard",
     "print_backend",
     "run_cli",
     "sigterm_as_interrupt",
 ]
 
 EXIT_OK = 0
+
+
+_SHARD = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` (0 <= K < N) -> ``(K, N)``; ValueError naming the value otherwise."""
+    match = _SHARD.match(str(text))
+    if not match or not 0 <= int(match.group(1)) < int(match.group(2)):
+        raise ValueError(f"--shard {text!r}: expected K/N with 0 <= K < N, e.g. 0/4 (SLURM: "
+                         f"$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)")
+    return int(match.group(1)), int(match.group(2))
 
 
 def limit_blas_threads(threads: int = 1) -> None:

@@ -26,3 +26,15 @@ def tiny_scenes(tmp_path_factory):
         generate(root / f"s{k}", SyntheticConfig(frames=100, width=160, height=120, seed=20 + k, world=world,
                                                  path=path, laps=2))
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_database(tiny_scenes, tmp_path_factory):
+    """A single-process build (one worker) of ``tiny_scenes``: the reference of the resume and shard tests."""
+    from autoloop.config import load_config
+    from autoloop.loops.build import main as build_main
+    from autoloop.loops.config import LoopConfig
+
+    path = tmp_path_factory.mktemp("tiny_database") / "single.db"
+    build_main(load_config(LoopConfig, None, TINY), tiny_scenes, path, progress=False, report=False, workers=1)
+    return path

@@ -8,9 +8,6 @@ import sys
 import pytest
 from pathlib import Path
 
-from autoloop.config import load_config
-from autoloop.loops.build import main as build_main
-from autoloop.loops.config import LoopConfig
 from autoloop.loops.store.database import LoopDatabase
 from autoloop.utils.faults import FAULT_ENV
 
@@ -24,10 +21,8 @@ def _rows(db_path):
 
 
 @pytest.fixture(scope="module")
-def reference(tiny_scenes, tiny_overrides, tmp_path_factory):
-    path = tmp_path_factory.mktemp("ref") / "ref.db"
-    build_main(load_config(LoopConfig, None, tiny_overrides), tiny_scenes, path, progress=False, report=False, workers=1)
-    rows = _rows(path)
+def reference(tiny_database):
+    rows = _rows(tiny_database)
     assert len({r[0] for r in rows}) >= 2  # the scenes do have loops
     return rows
 

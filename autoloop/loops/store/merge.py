@@ -25,7 +25,7 @@ from autoloop.loops.store.database import LoopDatabase, LoopDatabaseError, dict_
 __all__ = ["MergeError", "merge_databases"]
 
 #: meta keys that describe one part, not the build (left out of the merged database)
-_PART_KEYS = ("shard", "shard_sequences", "created_at", "codebook_time_s")
+_PART_KEYS = ("shard", "shard_sequences", "created_at")
 #: sequence columns that are the same for the same results (timing and clock times may differ)
 _TIMING_COLUMNS = ("time_s", "timing", "finished_at")
 
