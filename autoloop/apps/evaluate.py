@@ -72,6 +72,8 @@ def cli(argv=None) -> int:
     def body() -> int:
         from autoloop.eval import EvalConfig, main as eval_main
 
+        if sum(map(bool, (args.shard, args.distributed, args.merge))) > 1:
+            raise ValueError("--shard, --distributed and --merge exclude each other (--distributed shards by rank)")
         dataset_overrides = list(args.dataset_overrides)
         if args.split is not None:
             if args.dataset != "tartanair":

@@ -161,6 +161,8 @@ def _done(out: Path) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if sum(map(bool, (args.shard, args.distributed, args.merge, args.fit_codebook_only))) > 1:
+        raise ValueError("--shard, --distributed, --merge and --fit-codebook-only exclude each other")
     if args.merge:
         from autoloop.loops.store.merge import merge_databases
         from autoloop.loops.store.report import print_report

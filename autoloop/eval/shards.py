@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -31,6 +30,7 @@ import yaml
 from autoloop.config import to_dict
 from autoloop.eval.config import EvalConfig
 from autoloop.errors import AutoLoopError
+from autoloop.utils.cli import torchrun_world
 
 __all__ = ["EvalMergeError", "shard_units", "evaluate_distributed", "merge_shards", "SHARD_INDEPENDENT_KEYS"]
 
@@ -68,10 +68,7 @@ def evaluate_distributed(config: EvalConfig, timeout_hours: float = 72.0):
 
     from autoloop.eval.runner import main
 
-    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
-        raise ValueError("--distributed: RANK / WORLD_SIZE are not set; start it with torchrun "
-                         "(torchrun --nproc_per_node N scripts/eval.py ... --distributed)")
-    rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+    rank, world = torchrun_world("scripts/eval.py")
     dist.init_process_group("gloo", timeout=datetime.timedelta(hours=timeout_hours))
     try:
         main(replace(config, shard=f"{rank}/{world}", plots=False))

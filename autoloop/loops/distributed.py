@@ -17,7 +17,6 @@ must cover the longest shard.
 from __future__ import annotations
 
 import datetime
-import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Optional
@@ -26,16 +25,9 @@ from autoloop.loops.build import main as build_main, write_codebook
 from autoloop.loops.config import LoopConfig
 from autoloop.loops.shards import shard_file
 from autoloop.loops.store.merge import merge_databases
+from autoloop.utils.cli import torchrun_world
 
-__all__ = ["build_distributed", "torchrun_world"]
-
-
-def torchrun_world() -> tuple[int, int]:
-    """``(rank, world size)`` from torchrun's environment; ValueError outside torchrun."""
-    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
-        raise ValueError("--distributed: RANK / WORLD_SIZE are not set; start it with torchrun "
-                         "(torchrun --nproc_per_node N scripts/precompute_loops.py ... --distributed)")
-    return int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+__all__ = ["build_distributed"]
 
 
 def build_distributed(cfg: LoopConfig, root: str | Path, out: str | Path, *, workers: Optional[int] = None,
@@ -46,7 +38,7 @@ def build_distributed(cfg: LoopConfig, root: str | Path, out: str | Path, *, wor
     """Build the shard of this rank and (rank 0) merge all shards into ``out``; returns ``out`` on rank 0."""
     import torch.distributed as dist
 
-    rank, world = torchrun_world()
+    rank, world = torchrun_world("scripts/precompute_loops.py")
     out = Path(out)
     if gt_filter is not None:  # into the config once, so the codebook file and the shards agree on it
         cfg = replace(cfg, ground_truth=replace(cfg.ground_truth, filter_min_overlap=float(gt_filter)))

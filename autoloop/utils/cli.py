@@ -39,6 +39,7 @@ __all__ = [
     "print_backend",
     "run_cli",
     "sigterm_as_interrupt",
+    "torchrun_world",
 ]
 
 EXIT_OK = 0
@@ -54,6 +55,14 @@ def parse_shard(text: str) -> tuple[int, int]:
         raise ValueError(f"--shard {text!r}: expected K/N with 0 <= K < N, e.g. 0/4 (SLURM: "
                          f"$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)")
     return int(match.group(1)), int(match.group(2))
+
+
+def torchrun_world(script: str) -> tuple[int, int]:
+    """``(rank, world size)`` from torchrun's environment; ValueError (naming ``script``) outside torchrun."""
+    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
+        raise ValueError(f"--distributed: RANK / WORLD_SIZE are not set; start it with torchrun "
+                         f"(torchrun --nproc_per_node N {script} ... --distributed)")
+    return int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
 
 
 def limit_blas_threads(threads: int = 1) -> None:
