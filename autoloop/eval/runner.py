@@ -379,7 +379,7 @@ def main(config: EvalConfig) -> RunResult:
 
 def _run_shard(config: EvalConfig, ds, ds_config, names, net, vo_cfg, out: Path, run: RunResult) -> RunResult:
     """The units of shard ``config.shard``; a manifest instead of the results files."""
-    from autoloop.eval.shards import shard_units, write_manifest
+    from autoloop.eval.units import shard_units, write_manifest
     from autoloop.utils.cli import parse_shard
 
     shard = parse_shard(config.shard)

@@ -30,6 +30,7 @@ import yaml
 from autoloop.config import to_dict
 from autoloop.eval.config import EvalConfig
 from autoloop.errors import AutoLoopError
+from autoloop.eval.units import shard_units  # noqa: F401 - re-exported: the units are part of the shards API
 from autoloop.utils.cli import torchrun_world
 
 __all__ = ["EvalMergeError", "shard_units", "evaluate_distributed", "merge_shards", "SHARD_INDEPENDENT_KEYS"]
@@ -40,26 +41,6 @@ SHARD_INDEPENDENT_KEYS = ("out", "shard", "resume", "progress", "plots")
 
 class EvalMergeError(AutoLoopError, ValueError):
     """Shard folders that are not parts of one evaluation; the message names the folder and the difference."""
-
-
-def shard_units(names: Sequence[str], trials: int, shard: int, shards: int) -> dict[str, list[int]]:
-    """The trials of each sequence that shard ``shard`` of ``shards`` runs (sequences without any left out)."""
-    units = [(name, k) for name in names for k in range(trials)]
-    mine: dict[str, list[int]] = {}
-    for index, (name, k) in enumerate(units):
-        if index % shards == shard:
-            mine.setdefault(name, []).append(k)
-    return mine
-
-
-def write_manifest(out: Path, shard: tuple[int, int], results) -> Path:
-    """``out/shards/shard-K-of-N.json``: the units a shard ran and how each ended."""
-    from autoloop.utils.io import atomic_write_text
-
-    units = [{"sequence": s.name, "trial": t.trial, "status": t.status} for s in results for t in s.trials]
-    path = Path(out) / "shards" / f"shard-{shard[0]:04d}-of-{shard[1]:04d}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return atomic_write_text(path, json.dumps({"shard": f"{shard[0]}/{shard[1]}", "units": units}, indent=1) + "\n")
 
 
 def evaluate_distributed(config: EvalConfig, timeout_hours: float = 72.0):
