@@ -123,8 +123,10 @@ def plot_pairs_per_scene(db: LoopDatabase, png: str | Path) -> Path:
     return png
 
 
-def print_report(db_path: str | Path, png: Optional[str | Path] = None, stream: TextIO = sys.stdout) -> Path:
-    """Print the report of ``db_path`` and write its PNG; returns the PNG path."""
+def print_report(db_path: str | Path, png: Optional[str | Path] = None, stream: Optional[TextIO] = None) -> Path:
+    """Print the report of ``db_path`` (to ``stream``, default the current ``sys.stdout``) and write its PNG;
+    returns the PNG path."""
+    stream = sys.stdout if stream is None else stream  # looked up now: stdout may be redirected after import
     db_path = Path(db_path)
     png = Path(png) if png is not None else db_path.with_name(db_path.stem + "_pairs_per_scene.png")
     with LoopDatabase.open(db_path) as db:
