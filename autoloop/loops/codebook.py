@@ -27,11 +27,14 @@ __all__ = ["fit_codebook", "load_or_fit", "read_codebook", "fit_and_store", "wor
 
 
 def worker_threads(workers: int) -> int:
-    """SIFT threads per worker: the CPU cores shared among the workers."""
+    """SIFT threads per worker: the CPU cores shared among the workers (and, under torchrun, among
+    the ranks on this machine, ``LOCAL_WORLD_SIZE``: P ranks each taking every core oversubscribed
+    the CPU P times)."""
     import os
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // max(1, workers))
+    local_ranks = max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(1, cores // (max(1, workers) * local_ranks))
 
 
 def fit_codebook(descriptor, sequences, cfg: LoopConfig, skip_bad: bool, threads: int):

@@ -158,3 +158,13 @@ def test_a_merge_of_the_halves_is_the_whole(single, tmp_path):
     other = _half(_copy(single[0], tmp_path, "other.db"), keep_first=False)
     merge_databases([first, other, _copy(single[0], tmp_path, "again.db")], tmp_path / "merged.db")  # overlap: same
     assert _content(tmp_path / "merged.db")[:4] == single[1][:4]
+
+
+def test_ranks_on_one_machine_share_its_cores(monkeypatch):
+    from autoloop.loops.codebook import worker_threads
+
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    assert worker_threads(1) == cores
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", str(cores))
+    assert worker_threads(1) == 1 and worker_threads(2) == 1
