@@ -74,6 +74,11 @@ CREATE TABLE IF NOT EXISTS bad_frames (sequence TEXT NOT NULL, frame INTEGER NOT
 """
 
 
+#: the tables holding one sequence's results: (table, sequence column, ORDER BY clause)
+_SEQUENCE_TABLES = (("sequences", "name", ""), ("pairs", "sequence", " ORDER BY i, j"),
+                    ("bad_frames", "sequence", " ORDER BY frame"))
+
+
 class LoopDatabaseError(AutoLoopError, RuntimeError):
     """The database file is missing, not a loop database, or incompatible (message says why)."""
 
@@ -270,6 +275,19 @@ class LoopDatabase:
 
     def done_sequences(self) -> set[str]:
         return {r[0] for r in self._conn.execute("SELECT name FROM sequences WHERE status = 'done'")}
+
+    def statuses(self) -> dict[str, str]:
+        """``{sequence name: status}`` of every sequence row ('done' or 'failed')."""
+        return dict(self._conn.execute("SELECT name, status FROM sequences ORDER BY name").fetchall())
+
+    def stored_rows(self, sequence: str) -> dict[str, tuple[list[str], list[tuple]]]:
+        """One sequence's rows as stored, ``{table: (columns, rows)}`` for its sequence row, its pairs
+        (ordered by i, j) and its bad frames (by frame): what a merge copies and compares verbatim."""
+        out = {}
+        for table, key, order in _SEQUENCE_TABLES:
+            cursor = self._conn.execute(f"SELECT * FROM {table} WHERE {key} = ?{order}", (sequence,))
+            out[table] = ([d[0] for d in cursor.description], cursor.fetchall())
+        return out
 
     def pairs(self, sequence: Optional[str] = None, min_gt_overlap: Optional[float] = None) -> Iterator[LoopPair]:
         """Iterate the pairs (of one sequence, or all), ordered by (sequence, i, j).

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import sqlite3
 import time
 from pathlib import Path
 from typing import Sequence
@@ -32,11 +31,6 @@ _TIMING_COLUMNS = ("time_s", "timing", "finished_at")
 
 class MergeError(LoopDatabaseError):
     """The inputs cannot be merged into one database; the message names the input and the difference."""
-
-
-def _rows(conn: sqlite3.Connection, table: str, where: str = "", args: tuple = ()) -> tuple[list[str], list[tuple]]:
-    cursor = conn.execute(f"SELECT * FROM {table} {where}", args)
-    return [d[0] for d in cursor.description], cursor.fetchall()
 
 
 def _check_same_build(first: LoopDatabase, other: LoopDatabase) -> None:
@@ -63,7 +57,7 @@ def _check_same_build(first: LoopDatabase, other: LoopDatabase) -> None:
 
 
 def _check_finished(db: LoopDatabase) -> None:
-    statuses = dict(db._conn.execute("SELECT name, status FROM sequences").fetchall())
+    statuses = db.statuses()
     failed = sorted(name for name, status in statuses.items() if status != "done")
     if failed:
         raise MergeError(f"{db.path}: sequence {failed[0]!r} is not finished (status {statuses[failed[0]]}; "
@@ -77,12 +71,11 @@ def _check_finished(db: LoopDatabase) -> None:
 
 def _sequence_content(db: LoopDatabase, name: str) -> tuple:
     """What a sequence's results are, for comparing two builds of it (timing left out)."""
-    columns, rows = _rows(db._conn, "sequences", "WHERE name = ?", (name,))
+    stored = db.stored_rows(name)
+    columns, rows = stored["sequences"]
     keep = [i for i, c in enumerate(columns) if c not in _TIMING_COLUMNS]
     record = tuple(rows[0][i] for i in keep)
-    pairs = _rows(db._conn, "pairs", "WHERE sequence = ? ORDER BY i, j", (name,))[1]
-    bad = _rows(db._conn, "bad_frames", "WHERE sequence = ? ORDER BY frame", (name,))[1]
-    return record, pairs, bad
+    return record, stored["pairs"][1], stored["bad_frames"][1]
 
 
 def merge_databases(inputs: Sequence[str | Path], out: str | Path) -> Path:
@@ -105,7 +98,7 @@ def merge_databases(inputs: Sequence[str | Path], out: str | Path) -> Path:
             _check_same_build(dbs[0], db)
         owner: dict[str, LoopDatabase] = {}
         for db in dbs:
-            for (name,) in db._conn.execute("SELECT name FROM sequences ORDER BY name"):
+            for name in db.statuses():
                 if name in owner and _sequence_content(owner[name], name) != _sequence_content(db, name):
                     raise MergeError(f"sequence {name!r} is in {owner[name].path} and in {db.path} with different "
                                      "results (built from other data or code); rebuild one of them")
@@ -132,9 +125,7 @@ def _write_merged(first: LoopDatabase, owner: dict[str, LoopDatabase], out: Path
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('merged_at', ?)",
                          (time.strftime("%Y-%m-%dT%H:%M:%S"),))
             for name in sorted(owner):
-                source = owner[name]._conn
-                for table, key in (("sequences", "name"), ("pairs", "sequence"), ("bad_frames", "sequence")):
-                    columns, rows = _rows(source, table, f"WHERE {key} = ?", (name,))
+                for table, (columns, rows) in owner[name].stored_rows(name).items():
                     conn.executemany(f"INSERT INTO {table} ({', '.join(columns)}) VALUES "
                                      f"({', '.join('?' * len(columns))})", rows)
     finally:
