@@ -17,7 +17,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from autoloop.eval.published import benchmark_for, paper_column, published_table
+from autoloop.eval.published import benchmark_for, published_table
 from autoloop.utils.io import atomic_write_text
 
 __all__ = ["TrialResult", "SequenceResult", "RunResult", "write_results", "markdown_table", "csv_text"]
@@ -125,7 +125,6 @@ class RunResult:
         run of other sequences (a validation split, generated data) has one ``average`` over all.
         ``None`` when a counted sequence failed (an average over fewer sequences would mislead).
         """
-        bench = benchmark_for(self.dataset)
         if not self.in_paper:
             values = [s.median_ate for s in self.sequences]
             return {"average": float(sum(values) / len(values)) if values and None not in values else None}

@@ -19,7 +19,6 @@ would have.
 from __future__ import annotations
 
 import datetime
-import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -75,7 +74,8 @@ def merge_shards(config: EvalConfig, folders: Sequence[str | Path]):
     from autoloop.eval.runner import main
 
     out = Path(config.out)
-    mine = _comparable(json.loads(json.dumps(to_dict(config), default=str)))
+    # this command's config through the same YAML round trip as the shards' config.yaml
+    mine = _comparable(yaml.safe_load(yaml.safe_dump(to_dict(config))))
     copies: dict[Path, Path] = {}
     for folder in map(Path, folders):
         theirs = _comparable(_shard_config(folder))

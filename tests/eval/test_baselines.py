@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 from scipy.spatial.transform import Rotation
 
 from autoloop.eval.baselines import constant_velocity

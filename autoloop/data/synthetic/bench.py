@@ -36,7 +36,7 @@ def benchmark(frames: int = 60, width: int = 640, height: int = 480, world: str 
     """Time one world; returns a dict of figures (seconds and frames per second)."""
     cfg = SyntheticConfig(frames=frames, width=width, height=height, world=world, path=path, seed=seed)
     load_before = os.getloadavg()[0]
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0 = time.perf_counter()
     scene = plan_scene(cfg, 0)
     t1, c1 = time.perf_counter(), time.process_time()
     renderer = scene.renderer()
