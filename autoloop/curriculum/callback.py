@@ -56,8 +56,8 @@ class CurriculumCallback:
     def before_step(self, step: int, structure_only: bool) -> float:
         """The ``w_loop`` of step ``step``'s loss: 0 during the structure-only warm-up."""
         self._loop_sum, self._loop_clips = 0.0, 0
-        self._applied = self.weight
-        return 0.0 if structure_only else self.weight
+        self._applied = 0.0 if structure_only else self.weight  # what the loss used, as logged
+        return self._applied
 
     def after_losses(self, terms: Any) -> None:
         """Record one clip's loop loss (``LossTerms``); a clip without loop pairs adds nothing."""

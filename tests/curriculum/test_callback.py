@@ -45,7 +45,8 @@ def test_steps_that_do_not_reach_the_controller_keep_the_weight(case):
     clips = [(0.5, 0)] if case == "no loop clip" else [(0.5, 3)]
     weight, fields = _step(cb, 0, clips, skipped=case == "skipped", structure_only=case == "warm-up")
     assert weight == (0.0 if case == "warm-up" else pytest.approx(0.1))  # the warm-up trains no loop term
-    assert fields["agent_stepped"] == 0 and fields["next_w_loop"] == fields["w_loop"] == pytest.approx(0.1)
+    assert fields["agent_stepped"] == 0 and fields["next_w_loop"] == pytest.approx(0.1)
+    assert fields["w_loop"] == weight  # the log shows the weight the loss used
     assert fields["action"] is None
     after = agent.state_dict()
     assert (after["agent_steps"], after["updates"], after["pending"]) == (before["agent_steps"], before["updates"], None)
