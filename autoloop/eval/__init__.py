@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from autoloop.eval.config import EvalConfig
 from autoloop.eval.metrics import AteResult, EvaluationFailure, ate, ate_from_files
-from autoloop.eval.validation import Validator, trajectory_extent
+from autoloop.eval.metrics import trajectory_extent
+from autoloop.eval.validation import Validator
 
 __all__ = ["EvalConfig", "main", "AteResult", "EvaluationFailure", "Validator", "ate", "ate_from_files", "trajectory_extent"]
 

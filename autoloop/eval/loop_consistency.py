@@ -16,13 +16,10 @@ import numpy as np
 import torch
 
 from autoloop.geometry import SE3
+from autoloop.eval.metrics import trajectory_extent
 from autoloop.geometry.align import align_trajectories
 
 __all__ = ["revisit_pairs", "loop_consistency"]
-
-
-def _extent(positions: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum((positions - positions.mean(axis=0)) ** 2, axis=1))))
 
 
 def revisit_pairs(camera_to_world: np.ndarray, min_gap: int = 50, max_distance: float = 0.1,
@@ -38,7 +35,7 @@ def revisit_pairs(camera_to_world: np.ndarray, min_gap: int = 50, max_distance: 
     poses = SE3(torch.as_tensor(np.asarray(camera_to_world, dtype=np.float64)))
     positions = poses.translation().numpy()
     axes = poses.matrix()[:, :3, 2].numpy()  # optical axis (z) in the world
-    limit = max_distance * _extent(positions)
+    limit = max_distance * trajectory_extent(positions)
     dist = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
     cos = np.clip(axes @ axes.T, -1.0, 1.0)
     i, j = np.nonzero((dist <= limit) & (cos >= np.cos(np.radians(max_angle))))
@@ -68,6 +65,6 @@ def loop_consistency(estimate: np.ndarray, reference: np.ndarray, pairs: np.ndar
     error = rel_ref.inv() * rel_est
     rotation = torch.linalg.vector_norm(error.log()[:, 3:], dim=-1).numpy()
     translation = torch.linalg.vector_norm(rel_est.translation() - rel_ref.translation(), dim=-1).numpy()
-    extent = _extent(ref.translation().numpy())
+    extent = trajectory_extent(ref.translation().numpy())
     return {"pairs": int(len(pairs)), "rotation_deg": float(np.degrees(np.median(rotation))),
             "translation_rel": float(np.median(translation) / extent) if extent > 0 else None}

@@ -20,7 +20,43 @@ import numpy as np
 
 from autoloop.errors import AutoLoopError
 
-__all__ = ["AteResult", "EvaluationFailure", "to_evo_trajectory", "ate", "ate_from_files", "evo_command"]
+__all__ = ["AteResult", "EvaluationFailure", "to_evo_trajectory", "ate", "ate_from_files", "evo_command",
+           "trajectory_extent", "segment_scales", "SCALE_SEGMENTS"]
+
+#: consecutive parts of a trajectory whose scales :func:`segment_scales` compares
+SCALE_SEGMENTS = 4
+
+
+def trajectory_extent(positions: np.ndarray) -> float:
+    """RMS distance of (N, 3) positions from their centroid (m): the size an ATE is relative to."""
+    positions = np.asarray(positions, dtype=np.float64)
+    return float(np.sqrt(np.mean(np.sum((positions - positions.mean(axis=0)) ** 2, axis=1))))
+
+
+def segment_scales(aligned: np.ndarray, reference: np.ndarray, segments: int = SCALE_SEGMENTS) -> list[float]:
+    """Scale of the estimate in each of ``segments`` consecutive parts of the trajectory.
+
+    Monocular VO has no scale, so it drifts: a trajectory whose scale grows or shrinks along the
+    way cannot be aligned by one Sim(3), and that, not the local shape, then makes its ATE. Per
+    part, the scale is the RMS spread of the aligned estimate about its centroid over the RMS
+    spread of the ground truth (rotation-free; for an exact scaled copy it is that scale). All
+    are 1 for a drift-free estimate; ``max / min`` is the drift.
+
+    Args:
+        aligned: (M, 3) estimate positions after the Sim(3) alignment.
+        reference: (M, 3) associated ground-truth positions.
+        segments: number of parts (each gets ``M // segments`` poses, the last the remainder).
+
+    Returns:
+        ``segments`` scales; NaN for a part whose ground truth does not move.
+    """
+    aligned, reference = np.asarray(aligned, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    bounds = np.linspace(0, len(aligned), segments + 1).astype(int)
+    out = []
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        spread = trajectory_extent(reference[lo:hi]) if hi - lo >= 2 else 0.0
+        out.append(trajectory_extent(aligned[lo:hi]) / spread if spread > 1e-12 else float("nan"))
+    return out
 
 
 class EvaluationFailure(AutoLoopError, RuntimeError):
@@ -54,9 +90,16 @@ class AteResult:
     reference_positions: np.ndarray = dataclasses.field(repr=False)
 
     def summary(self) -> dict:
-        """The scalar fields (JSON-able)."""
+        """The scalar fields (JSON-able), with the ground truth's extent, the ATE relative to it and
+        the scale drift (:func:`segment_scales`; ``scale_drift`` = their max / min, None if undefined)."""
+        extent = trajectory_extent(self.reference_positions)
+        scales = segment_scales(self.aligned_positions, self.reference_positions)
+        finite = [s for s in scales if np.isfinite(s)]
+        drift = max(finite) / min(finite) if finite and min(finite) > 0 else None
         return {"ate_rmse": self.rmse, "ate_mean": self.mean, "ate_median": self.median, "ate_max": self.max,
-                "scale": self.scale, "num_matched": self.num_matched, "num_estimated": self.num_estimated}
+                "scale": self.scale, "num_matched": self.num_matched, "num_estimated": self.num_estimated,
+                "extent": extent, "ate_relative": self.rmse / extent if extent > 0 else None,
+                "segment_scales": [None if not np.isfinite(s) else s for s in scales], "scale_drift": drift}
 
 
 def to_evo_trajectory(timestamps, camera_to_world):

@@ -193,6 +193,19 @@ def _association_medians(run: RunResult) -> list[tuple[str, float, float]]:
     return out
 
 
+def _relative_medians(run: RunResult) -> list[tuple[str, float, float]]:
+    """``(column or name, median ATE / extent, median scale drift)`` of the sequences whose every
+    trial has both (``AteResult.summary``)."""
+    out = []
+    for seq in run.sequences:
+        trials = [t for t in seq.ok_trials if t.ate_stats.get("ate_relative") is not None
+                  and t.ate_stats.get("scale_drift") is not None]
+        if trials and len(trials) == len(seq.trials):
+            out.append((seq.column or seq.name, float(statistics.median(t.ate_stats["ate_relative"] for t in trials)),
+                        float(statistics.median(t.ate_stats["scale_drift"] for t in trials))))
+    return out
+
+
 def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop")) -> str:
     """The paper's layout: methods as rows, sequences then averages (and FPS) as columns."""
     bench = benchmark_for(run.dataset)
@@ -253,6 +266,12 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
         lines += ["", "Both ICL-NUIM associations (median ATE [m], exact / upstream's dpvo: estimate frame s·j "
                   "dated as frame s·j + 1, first ceil(L/s) estimates only): "
                   + ", ".join(f"{name} {_fmt_ours(a)} / {_fmt_ours(b)}" for name, a, b in both)]
+    relative = _relative_medians(run)
+    if relative:
+        lines += ["", "ATE relative to the trajectory's extent (RMS distance of the true positions from their centroid) "
+                  "and scale drift (max / min of the estimate's scale over the trajectory's four quarters; 1 = none), "
+                  "medians of the trials: "
+                  + ", ".join(f"{name} {100 * rel:.1f} % / ×{drift:.2f}" for name, rel, drift in relative)]
     if run.random_weights:
         lines += ["", "**WARNING: random network weights (no --weights): these ATEs only show that the chain runs; "
                       "they say nothing about accuracy.**"]
@@ -261,7 +280,8 @@ def markdown_table(run: RunResult, methods: tuple[str, ...] = ("DPVO", "AutoLoop
 
 
 CSV_FIELDS = ("sequence", "column", "trial", "seed", "status", "ate_rmse", "ate_mean", "ate_median", "ate_max",
-              "scale", "num_matched", "num_estimated", "frames", "vo_seconds", "fps", "trajectory", "reason")
+              "scale", "extent", "ate_relative", "scale_drift", "num_matched", "num_estimated", "frames",
+              "vo_seconds", "fps", "trajectory", "reason")
 
 
 def csv_text(run: RunResult) -> str:

@@ -25,13 +25,9 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["Validator", "trajectory_extent"]
+from autoloop.eval.metrics import trajectory_extent
 
-
-def trajectory_extent(positions: np.ndarray) -> float:
-    """RMS distance of (N, 3) positions from their centroid (m)."""
-    positions = np.asarray(positions, dtype=np.float64)
-    return float(np.sqrt(np.mean(np.sum((positions - positions.mean(axis=0)) ** 2, axis=1))))
+__all__ = ["Validator"]
 
 
 class Validator:

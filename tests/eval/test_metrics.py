@@ -13,7 +13,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from autoloop.data.trajectory_io import write_tum
-from autoloop.eval.metrics import EvaluationFailure, ate, ate_from_files, evo_command, to_evo_trajectory
+from autoloop.eval.metrics import (EvaluationFailure, ate, ate_from_files, evo_command, segment_scales,
+                                   to_evo_trajectory, trajectory_extent)
 
 EVO_APE = Path(sys.executable).with_name("evo_ape")
 
@@ -57,6 +58,34 @@ def test_sim3_transformed_trajectory_has_zero_ate():
     assert result.rmse < 1e-9
     assert result.scale == pytest.approx(1 / 0.37, rel=1e-9)
     assert result.num_matched == 200
+
+
+def test_segment_scales_recover_a_drifting_scale():
+    # each quarter of the estimate is the truth's quarter scaled about its own centroid, then the
+    # whole moved by a Sim(3): the quarters' scales come back up to the one global factor
+    rng = np.random.default_rng(3)
+    gt = _trajectory(200, rng)
+    factors = np.array([0.5, 1.0, 2.0, 4.0])
+    est = gt.copy()
+    for k, f in enumerate(factors):
+        part = est[50 * k: 50 * (k + 1), :3]
+        part[:] = part.mean(0) + f * (part - part.mean(0))
+    est = _sim3(est, 0.37, [0.3, -1.2, 0.5], [4.0, -2.0, 7.5])
+    stamps = np.arange(200) * 0.05
+    result = ate(to_evo_trajectory(stamps, est), to_evo_trajectory(stamps, gt))
+    scales = np.array(segment_scales(result.aligned_positions, result.reference_positions))
+    np.testing.assert_allclose(scales / scales[1], factors, rtol=1e-9)
+    summary = result.summary()
+    assert summary["scale_drift"] == pytest.approx(8.0, rel=1e-9)
+    assert summary["extent"] == pytest.approx(np.sqrt(((gt[:, :3] - gt[:, :3].mean(0)) ** 2).sum(1).mean()))
+    assert summary["ate_relative"] == pytest.approx(result.rmse / summary["extent"])
+    # a drift-free estimate: every part at the aligned scale 1, drift 1
+    exact = ate(to_evo_trajectory(stamps, _sim3(gt, 2.0, [0, 0.4, 0], [1, 2, 3])), to_evo_trajectory(stamps, gt))
+    assert exact.summary()["scale_drift"] == pytest.approx(1.0, abs=1e-9)
+    # a part whose truth stands still has no scale
+    still = np.zeros((8, 3))
+    assert np.isnan(segment_scales(still + 1.0, still, segments=2)).all()
+    assert trajectory_extent(np.array([[0.0, 0, 0], [2.0, 0, 0]])) == pytest.approx(1.0)
 
 
 def test_known_noise_gives_known_rmse():

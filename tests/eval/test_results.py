@@ -151,3 +151,19 @@ def test_fingerprints_differ_by_device_and_precision(tmp_path):
     run = RunResult(dataset="kitti", weights="w.pth", oracle=False, trials=1, seed=1234, stride=2, device="cuda",
                     precision="float16")
     assert "device cuda, VO precision float16" in markdown_table(run)
+
+
+def test_table_reports_relative_ate_and_scale_drift_when_every_trial_has_them():
+    seq = _seq("tartanair", "room_loop_000", [0.3, 0.1, 0.2])
+    for t, (rel, drift) in zip(seq.trials, [(0.30, 4.0), (0.10, 1.5), (0.20, 2.0)]):
+        t.ate_stats.update(extent=1.0, ate_relative=rel, scale_drift=drift)
+    partial = _seq("tartanair", "street_loop_001", [0.5, 0.6])
+    partial.trials[0].ate_stats.update(ate_relative=0.5, scale_drift=3.0)  # the other trial lacks them
+    run = RunResult(dataset="tartanair", weights="w.pth", oracle=False, trials=3, seed=1234, stride=1,
+                    sequences=[seq, partial])
+    text = markdown_table(run)
+    assert "room_loop_000 20.0 % / ×2.00" in text  # medians of the three trials
+    assert "street_loop_001 50" not in text
+    plain = RunResult(dataset="tartanair", weights="w.pth", oracle=False, trials=1, seed=1234, stride=1,
+                      sequences=[_seq("tartanair", "x", [0.1])])
+    assert "scale drift" not in markdown_table(plain)
