@@ -9,6 +9,8 @@ resumed with the generator's saved state draws the same clips.
 
 Sequences used: those under the roots that hold at least one database pair surviving the
 filters (held-out DPVO test trajectories excluded); plain clips come from the same sequences.
+Without a database (DPVO's own training, e.g. pretraining): every sequence under the roots,
+plain clips only.
 Pairs used: pairs with a ground-truth pose whose stored ground-truth overlap is at least
 ``min_gt_overlap`` and whose frames are not among the database's bad frames.
 """
@@ -134,13 +136,15 @@ class TrainingSet:
 
     # ------------------------------------------------------------------ building
     @classmethod
-    def build(cls, roots: Sequence[str | Path], loops_db: str | Path, config: SamplingConfig, rank: int = 0,
+    def build(cls, roots: Sequence[str | Path], loops_db: str | Path | None, config: SamplingConfig, rank: int = 0,
               world_size: int = 1, progress: bool = True) -> "TrainingSet":
         """Find the sequences, match and filter the database's pairs, compute or load frame graphs.
 
         Args:
             roots: folders of TartanAir-layout sequences (searched recursively).
-            loops_db: the loop database (``scripts/precompute_loops.py``).
+            loops_db: the loop database (``scripts/precompute_loops.py``), or None for DPVO's
+                own training: every sequence under the roots, plain clips only (needs
+                ``loop_clip_share: 0``).
             config: sampling options.
             rank, world_size: with ``torch.distributed`` initialised, each rank computes the
                 uncached frame graphs of its share of the sequences, then all ranks wait
@@ -152,62 +156,13 @@ class TrainingSet:
         """
         roots = [Path(r) for r in roots]
         kept, excluded = find_training_sequences(roots, config.exclude_dpvo_test, config.exclude)
-        records, pairs_by_seq, bad_by_seq, digest = _read_database(loops_db)
-        by_name: dict[str, list] = {}
-        for item in kept:
-            by_name.setdefault(item.name, []).append(item)
-        excluded_names = {item.name for item in excluded}
-        counts = _initial_counts(len(kept), len(excluded), len(records),
-                                 sum(len(v) for v in pairs_by_seq.values()), config.min_gt_overlap)
-        problems: list[str] = []
-        used: list[TrainingSequence] = []
-        for name in sorted(pairs_by_seq):
-            pairs = pairs_by_seq[name]
-            counts["database_sequences_with_pairs"] += 1
-            if name not in by_name:
-                if name in excluded_names:
-                    counts["sequences_with_pairs_excluded"] += 1
-                    continue
-                counts["sequences_missing"] += 1
-                problems.append(f"sequence {name!r} of the database (with {len(pairs)} pairs) is not under "
-                                f"{', '.join(map(str, roots))}")
-                continue
-            record = records.get(name)
-            folder = _sequence_folder(name, by_name[name], record)
-            try:
-                seq = TartanAirSequence(folder)
-            except DatasetError as err:
-                raise DataError(f"sequence {name!r}: {err}") from err
-            problem = _mismatch(seq, folder, name, record, pairs, counts)
-            if problem:
-                problems.append(problem)
-                continue
-            if seq.depth_paths is None:
-                raise DataError(f"{folder}: no depth_left/*.npy; training needs metric depth (float32 .npy z-depth "
-                                f"in metres, one per image)")
-            counts["pairs_of_used_sequences"] += len(pairs)
-            bad = bad_by_seq.get(name, set())
-            good = _pair_filter(pairs, bad, config, counts)
-            if not good:
-                counts["sequences_without_kept_pairs"] += 1
-                continue
-            check_frame_files(seq, bad)
-            usable = np.ones(len(seq), dtype=bool)
-            usable[[f for f in bad if 0 <= f < len(seq)]] = False
-            factor = config.size_factor(*seq.image_size)
-            used.append(TrainingSequence(name, seq, good, usable,
-                                         band=(config.walk_min_flow * factor, config.walk_max_flow * factor)))
-        if problems and not config.allow_missing_sequences:
-            more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
-            raise DataError(f"{loops_db}: the loop database does not match the data: " + "; ".join(problems[:5]) + more
-                            + " (set sampling.allow_missing_sequences=true to skip such sequences)")
-        counts["pairs_kept"] = sum(len(s.pairs) for s in used)
-        counts["sequences_used"] = len(used)
-        counts["frames_used"] = sum(len(s.sequence) for s in used)
-        if not used:
-            raise DataError(f"{loops_db}: no usable loop pair for training ({_describe(counts)})")
-
-        _log.info("training set from %s: %s", loops_db, _describe(counts))
+        if loops_db is None:
+            used, counts, digest = _all_sequences(kept, excluded, config)
+            source = "every sequence under " + ", ".join(map(str, roots)) + " (no loop database)"
+        else:
+            used, counts, digest = _database_sequences(roots, kept, excluded, loops_db, config)
+            source = str(loops_db)
+        _log.info("training set from %s: %s", source, _describe(counts))
         cls._load_graphs(used, config, rank, world_size, progress)
         for s in used:
             digest.update(f"seq {s.name} {len(s.sequence)} {len(s.sequence.depth_paths)}".encode())
@@ -270,6 +225,102 @@ class TrainingSet:
     def describe(self) -> str:
         """One line of the summary counts (for logs)."""
         return _describe(self.summary)
+
+
+def _require_depth(seq: TartanAirSequence, folder: Path) -> None:
+    if seq.depth_paths is None:
+        raise DataError(f"{folder}: no depth_left/*.npy; training needs metric depth (float32 .npy z-depth "
+                        f"in metres, one per image)")
+
+
+def _training_sequence(name: str, folder: Path, seq: TartanAirSequence, pairs: list[LoopPair], bad: set[int],
+                       config: SamplingConfig) -> TrainingSequence:
+    _require_depth(seq, folder)
+    check_frame_files(seq, bad)
+    usable = np.ones(len(seq), dtype=bool)
+    usable[[f for f in bad if 0 <= f < len(seq)]] = False
+    factor = config.size_factor(*seq.image_size)
+    return TrainingSequence(name, seq, pairs, usable, band=(config.walk_min_flow * factor, config.walk_max_flow * factor))
+
+
+def _open_sequence(name: str, folder: Path) -> TartanAirSequence:
+    try:
+        return TartanAirSequence(folder)
+    except DatasetError as err:
+        raise DataError(f"sequence {name!r}: {err}") from err
+
+
+def _all_sequences(kept: list, excluded: list, config: SamplingConfig):
+    """``(used, counts, digest)`` without a loop database: every found sequence, no pairs."""
+    if config.loop_clip_share > 0:
+        raise DataError(f"sampling.loop_clip_share = {config.loop_clip_share}: loop clips need a loop database "
+                        "(--loops FILE); without one set it to 0 (DPVO's plain clips)")
+    by_name: dict[str, list] = {}
+    for item in kept:
+        by_name.setdefault(item.name, []).append(item)
+    counts = _initial_counts(len(kept), len(excluded), 0, 0, config.min_gt_overlap)
+    used = []
+    for name in sorted(by_name):
+        if len(by_name[name]) > 1:
+            raise DataError(f"sequence name {name!r} exists under several roots "
+                            f"({', '.join(str(c.root) for c in by_name[name])}); give each its own name")
+        folder = by_name[name][0].path
+        used.append(_training_sequence(name, folder, _open_sequence(name, folder), [], set(), config))
+    counts["sequences_used"] = len(used)
+    counts["frames_used"] = sum(len(s.sequence) for s in used)
+    if not used:
+        raise DataError(f"no training sequence left ({counts['sequences_excluded']} excluded as held out)")
+    digest = hashlib.sha256(b"no loop database")
+    return used, counts, digest
+
+
+def _database_sequences(roots: list[Path], kept: list, excluded: list, loops_db: str | Path, config: SamplingConfig):
+    """``(used, counts, digest)``: the sequences holding a database pair that survives the filters."""
+    records, pairs_by_seq, bad_by_seq, digest = _read_database(loops_db)
+    by_name: dict[str, list] = {}
+    for item in kept:
+        by_name.setdefault(item.name, []).append(item)
+    excluded_names = {item.name for item in excluded}
+    counts = _initial_counts(len(kept), len(excluded), len(records),
+                             sum(len(v) for v in pairs_by_seq.values()), config.min_gt_overlap)
+    problems: list[str] = []
+    used: list[TrainingSequence] = []
+    for name in sorted(pairs_by_seq):
+        pairs = pairs_by_seq[name]
+        counts["database_sequences_with_pairs"] += 1
+        if name not in by_name:
+            if name in excluded_names:
+                counts["sequences_with_pairs_excluded"] += 1
+                continue
+            counts["sequences_missing"] += 1
+            problems.append(f"sequence {name!r} of the database (with {len(pairs)} pairs) is not under "
+                            f"{', '.join(map(str, roots))}")
+            continue
+        record = records.get(name)
+        folder = _sequence_folder(name, by_name[name], record)
+        seq = _open_sequence(name, folder)
+        problem = _mismatch(seq, folder, name, record, pairs, counts)
+        if problem:
+            problems.append(problem)
+            continue
+        _require_depth(seq, folder)
+        counts["pairs_of_used_sequences"] += len(pairs)
+        bad = bad_by_seq.get(name, set())
+        good = _pair_filter(pairs, bad, config, counts)
+        if not good:
+            counts["sequences_without_kept_pairs"] += 1
+            continue
+        used.append(_training_sequence(name, folder, seq, good, bad, config))
+    if problems and not config.allow_missing_sequences:
+        more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
+        raise DataError(f"{loops_db}: the loop database does not match the data: " + "; ".join(problems[:5]) + more
+                        + " (set sampling.allow_missing_sequences=true to skip such sequences)")
+    counts["pairs_kept"] = sum(len(s.pairs) for s in used)
+    counts["sequences_used"] = len(used)
+    counts["frames_used"] = sum(len(s.sequence) for s in used)
+    if not used:
+        raise DataError(f"{loops_db}: no usable loop pair for training ({_describe(counts)})")
+    return used, counts, digest
 
 
 def _describe(counts: dict) -> str:

@@ -41,11 +41,10 @@ def build_training_set(cfg: TrainConfig, world: World):
     """The clip source of ``cfg`` (raises the sampler's ``DataError`` on bad data)."""
     from autoloop.sampling import DataError, TrainingSet
 
-    if cfg.loops_db is None:
-        raise DataError("no loop database given (--loops FILE or loops_db in the config)")
     if not cfg.data_roots:
         raise DataError("no dataset root given (--data-root DIR or data_roots in the config)")
-    return TrainingSet.build([Path(r) for r in cfg.data_roots], Path(cfg.loops_db), cfg.sampling,
+    loops_db = Path(cfg.loops_db) if cfg.loops_db is not None else None
+    return TrainingSet.build([Path(r) for r in cfg.data_roots], loops_db, cfg.sampling,
                              rank=world.rank, world_size=world.world_size)
 
 

@@ -232,3 +232,28 @@ def test_missing_database_file(scenes, tmp_path):
         TrainingSet.build([scenes], tmp_path / "none.db", CFG)
     with pytest.raises(DataError, match="dataset root is not a folder"):
         TrainingSet.build([Path(tmp_path / "nowhere")], tmp_path / "none.db", CFG)
+
+
+def test_without_a_database_every_sequence_gives_plain_clips(scenes, tmp_path):
+    # DPVO's own training (pretraining): no loop database, every sequence, plain clips only
+    plain = SamplingConfig(num_frames=8, loop_clip_share=0.0)
+    root, name = copy_scene(scenes, tmp_path, "street")
+    only_room = write_db(tmp_path / "room.db", scenes, {ROOM: [(3, 33)]})
+    assert [s.name for s in TrainingSet.build([scenes], only_room, plain).sequences] == [ROOM]
+    ts = TrainingSet.build([scenes], None, plain)
+    assert sorted(s.name for s in ts.sequences) == sorted([ROOM, STREET]) and len(ts) == 0
+    assert ts.summary["sequences_used"] == 2 and ts.summary["frames_used"] == 2 * FRAMES
+    g = torch.Generator().manual_seed(0)
+    clips = [ts.sample(g) for _ in range(6)]
+    assert {c.sequence for c in clips} == {ROOM, STREET}
+    assert not any(c.is_loop_clip for c in clips) and all(c.loop_pairs.shape == (0, 2) for c in clips)
+    assert ts.fingerprint() != TrainingSet.build([scenes], only_room, plain).fingerprint()
+    assert ts.fingerprint() == TrainingSet.build([scenes], None, plain).fingerprint()
+    with pytest.raises(DataError, match="loop clips need a loop database"):
+        TrainingSet.build([scenes], None, CFG)
+    shutil.rmtree(root / name / "depth_left")
+    with pytest.raises(DataError, match="no depth_left"):
+        TrainingSet.build([root], None, plain)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no sequences"):
+        TrainingSet.build([tmp_path / "empty"], None, plain)

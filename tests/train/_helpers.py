@@ -24,8 +24,9 @@ TEST_SETS = ["sampling.num_frames=8", "model.patches_per_image=6", "model.iterat
 def finetune_command(data, out, *extra, steps=2, sets=()):
     """The ``scripts/finetune.py`` command line for a test run on ``data``."""
     args = [sys.executable, str(REPO / "scripts" / "finetune.py"), "--config", str(TINY_CONFIG),
-            "--data-root", str(data["root"]), "--loops", str(data["db"]), "--out", str(out),
-            "--steps", str(steps)]
+            "--data-root", str(data["root"]), "--out", str(out), "--steps", str(steps)]
+    if data.get("db") is not None:  # None: a run without a loop database
+        args += ["--loops", str(data["db"])]
     for item in [*TEST_SETS, *sets]:
         args += ["--set", item]
     return args + list(extra)

@@ -154,3 +154,17 @@ def test_time_limit_stops_with_a_checkpoint_and_resume_continues(train_data, tmp
     a = [strip(line) for line in (stopped / "metrics.jsonl").read_text().splitlines()]
     b = [strip(line) for line in (whole / "metrics.jsonl").read_text().splitlines()]
     assert len(a) == 3 and a == b
+
+
+def test_plain_clip_run_needs_no_loop_database(train_data, tmp_path):
+    """DPVO's own training (pretraining): without --loops every sequence gives plain clips;
+    a run that asks for loop clips without a database is refused in one line."""
+    no_db = {"root": train_data["root"], "db": None}
+    refused = run_finetune(no_db, tmp_path / "refused", steps=1, check=False)
+    assert refused.returncode == 2 and "loop clips need a loop database" in refused.stderr
+    out = tmp_path / "plain"
+    run_finetune(no_db, out, steps=2, sets=["sampling.loop_clip_share=0"])
+    summary = json.loads((out / "data_summary.json").read_text())
+    assert summary["sequences_used"] == 2 and summary["pairs_kept"] == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and all(r["loop_clips"] == 0 and math.isfinite(r["loss"]) for r in rows)
