@@ -1,11 +1,11 @@
 # Pretraining DPVO from random weights on generated scenes (issue: "a model that has learned").
 # The DPVO network unchanged; the sizes are for a 2-core CPU (160x120 clips, few patches).
-#   python scripts/make_synthetic.py --out data/pretrain --num-sequences 10 --world mixed --path mixed \
+#   python scripts/make_synthetic.py --out data/pretrain --num-sequences 20 --world mixed --path mixed \
 #       --frames 300 --width 160 --height 120 --seed 100
-#   python scripts/precompute_loops.py --root data/pretrain --out data/pretrain_loops.db
 #   nohup python scripts/finetune.py --config configs/pretrain_synthetic.yaml --from-scratch \
-#       --data-root data/pretrain --loops data/pretrain_loops.db --out runs/pretrain --time-limit 120 &
-#   (the same command with --resume continues exactly where a time limit or a stop left it)
+#       --data-root data/pretrain --out runs/pretrain --time-limit 120 &
+#   (the same command with --resume continues exactly where a time limit or a stop left it;
+#   then stage 2, configs/pretrain_synthetic_stage2.yaml)
 # Same keys as configs/finetune.yaml (documented there); values here are this recipe's choices.
 
 seed: 0              # master seed
@@ -13,7 +13,8 @@ steps: 3000          # optimiser steps (OneCycle spans them; a run can stop and 
 max_image_width: null  # the data's 160x120
 accumulation: 1      # one clip per step (a 2-core CPU); DPVO pretrains at batch 1 too
 data_roots: []       # --data-root data/pretrain
-loops_db: null       # --loops data/pretrain_loops.db (the sequences with revisits; pairs unused here)
+loops_db: null       # none: every sequence under --data-root, plain clips (the measured run passed
+                     #   --loops data/pretrain_loops.db, which keeps the 16 scenes with loop pairs)
 weights: scratch     # random weights with DPVO's structure-only warm-up
 out: runs/pretrain   # --out RUN_DIR
 force_resume: false  # --force

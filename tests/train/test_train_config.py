@@ -81,3 +81,23 @@ def test_cli_reports_config_and_data_errors_without_traceback(tmp_path, train_da
     assert result.returncode == 2 and "missing.db" in result.stderr and "Traceback" not in result.stderr
     result = run("--data-root", str(tmp_path / "empty"), "--loops", str(train_data["db"]))
     assert result.returncode == 2 and "empty" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_pretraining_stages_differ_only_in_clip_length_schedule_and_start():
+    """Stage 2 is stage 1 with DPVO's 15-frame, 18-iteration clips, another schedule and the
+    stage-1 weights as its start (configs/pretrain_synthetic*.yaml)."""
+    stage1 = to_dict(load_train_config(REPO / "configs" / "pretrain_synthetic.yaml"))
+    stage2 = to_dict(load_train_config(REPO / "configs" / "pretrain_synthetic_stage2.yaml"))
+
+    def flat(tree, prefix=""):
+        out = {}
+        for key, value in tree.items():
+            out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key: value})
+        return out
+
+    a, b = flat(stage1), flat(stage2)
+    differ = {k for k in a if a[k] != b[k]}
+    assert differ == {"steps", "weights", "sampling.num_frames", "model.iterations", "model.structure_only_steps",
+                      "optimizer.lr", "optimizer.pct_start"}
+    assert (b["sampling.num_frames"], b["model.iterations"]) == (15, 18)  # DPVO's clip
+    assert a["weights"] == "scratch" and b["weights"] is None and a["sampling.loop_clip_share"] == 0.0
