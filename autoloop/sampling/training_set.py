@@ -233,9 +233,16 @@ def _require_depth(seq: TartanAirSequence, folder: Path) -> None:
                         f"in metres, one per image)")
 
 
-def _training_sequence(name: str, folder: Path, seq: TartanAirSequence, pairs: list[LoopPair], bad: set[int],
+def _by_name(kept: list) -> dict[str, list]:
+    """The found sequences grouped by name (a name may exist under several roots)."""
+    by_name: dict[str, list] = {}
+    for item in kept:
+        by_name.setdefault(item.name, []).append(item)
+    return by_name
+
+
+def _training_sequence(name: str, seq: TartanAirSequence, pairs: list[LoopPair], bad: set[int],
                        config: SamplingConfig) -> TrainingSequence:
-    _require_depth(seq, folder)
     check_frame_files(seq, bad)
     usable = np.ones(len(seq), dtype=bool)
     usable[[f for f in bad if 0 <= f < len(seq)]] = False
@@ -255,17 +262,14 @@ def _all_sequences(kept: list, excluded: list, config: SamplingConfig):
     if config.loop_clip_share > 0:
         raise DataError(f"sampling.loop_clip_share = {config.loop_clip_share}: loop clips need a loop database "
                         "(--loops FILE); without one set it to 0 (DPVO's plain clips)")
-    by_name: dict[str, list] = {}
-    for item in kept:
-        by_name.setdefault(item.name, []).append(item)
+    by_name = _by_name(kept)
     counts = _initial_counts(len(kept), len(excluded), 0, 0, config.min_gt_overlap)
     used = []
     for name in sorted(by_name):
-        if len(by_name[name]) > 1:
-            raise DataError(f"sequence name {name!r} exists under several roots "
-                            f"({', '.join(str(c.root) for c in by_name[name])}); give each its own name")
-        folder = by_name[name][0].path
-        used.append(_training_sequence(name, folder, _open_sequence(name, folder), [], set(), config))
+        folder = _sequence_folder(name, by_name[name], None)
+        seq = _open_sequence(name, folder)
+        _require_depth(seq, folder)
+        used.append(_training_sequence(name, seq, [], set(), config))
     counts["sequences_used"] = len(used)
     counts["frames_used"] = sum(len(s.sequence) for s in used)
     if not used:
@@ -277,9 +281,7 @@ def _all_sequences(kept: list, excluded: list, config: SamplingConfig):
 def _database_sequences(roots: list[Path], kept: list, excluded: list, loops_db: str | Path, config: SamplingConfig):
     """``(used, counts, digest)``: the sequences holding a database pair that survives the filters."""
     records, pairs_by_seq, bad_by_seq, digest = _read_database(loops_db)
-    by_name: dict[str, list] = {}
-    for item in kept:
-        by_name.setdefault(item.name, []).append(item)
+    by_name = _by_name(kept)
     excluded_names = {item.name for item in excluded}
     counts = _initial_counts(len(kept), len(excluded), len(records),
                              sum(len(v) for v in pairs_by_seq.values()), config.min_gt_overlap)
@@ -310,7 +312,7 @@ def _database_sequences(roots: list[Path], kept: list, excluded: list, loops_db:
         if not good:
             counts["sequences_without_kept_pairs"] += 1
             continue
-        used.append(_training_sequence(name, folder, seq, good, bad, config))
+        used.append(_training_sequence(name, seq, good, bad, config))
     if problems and not config.allow_missing_sequences:
         more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
         raise DataError(f"{loops_db}: the loop database does not match the data: " + "; ".join(problems[:5]) + more
@@ -372,7 +374,8 @@ def _sequence_folder(name: str, candidates: list, record) -> Path:
         match = [c for c in candidates if stored is not None and c.path.resolve() == stored]
         if len(match) != 1:
             raise DataError(f"sequence name {name!r} exists under several roots "
-                            f"({', '.join(str(c.root) for c in candidates)}); use one root per database")
+                            f"({', '.join(str(c.root) for c in candidates)}); give each its own name, or use "
+                            "one root per database")
         candidates = match
     return candidates[0].path
 
