@@ -1,10 +1,18 @@
 """``scripts/plot_training.py RUN_DIR``: the loss curves and ``w_loop`` over the steps of a run.
 
-One PNG (``RUN_DIR/training.png`` unless ``--out``): top, the total loss and its weighted
-terms (``flow_weight·L_flow``, ``pose_weight·L_pose``, ``w_loop·L_loop``) on a log axis, with
-a moving average over ``--smooth`` steps; middle, the raw loop loss; bottom, ``w_loop`` at
-each step (the paper's figure of the weight during fine-tuning), the agent's policy mean
-when it acted, and the learning rate on a second axis. Skipped steps are marked.
+One PNG (``RUN_DIR/training.png`` unless ``--out``), one panel per stage of the story, from
+the top:
+
+- the total loss and its weighted terms (``flow_weight·L_flow``, ``pose_weight·L_pose``,
+  ``w_loop·L_loop``) on a log axis, each step faint and a moving **median** over ``--smooth``
+  steps bold (a median, because one bad clip's spike would drag a mean for a whole window);
+- the raw loop loss on loop clips, with the loop term's gradient share when diagnostics ran —
+  only for runs that sampled loop clips;
+- ``w_loop`` at each step (the paper's figure of the weight during fine-tuning) and the
+  learning rate on a second axis;
+- the in-run validation ATE, when the run has ``validation.jsonl``.
+
+Skipped steps are marked.
 """
 
 from __future__ import annotations
@@ -17,22 +25,42 @@ import numpy as np
 from autoloop.train.metrics import read_jsonl, read_metrics
 from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["plot_run", "build_parser", "cli"]
+__all__ = ["plot_run", "panels_of", "moving_median", "build_parser", "cli"]
+
+_PANEL_HEIGHTS = {"losses": 2.0, "loop": 1.0, "w_loop": 1.2, "validation": 1.4}
 
 
 def _series(records, key):
     return np.array([np.nan if r.get(key) is None else float(r[key]) for r in records], dtype=float)
 
 
-def _smooth(values: np.ndarray, window: int) -> np.ndarray:
-    if window <= 1 or len(values) < window:
+def moving_median(values: np.ndarray, window: int) -> np.ndarray:
+    """The median of the finite values among the last ``window`` (trailing); NaN where none.
+
+    ``values`` is ``(T,)``; the result has the same shape. A window of 1 returns the input.
+    """
+    values = np.asarray(values, dtype=float)
+    if window <= 1:
         return values
     out = np.full_like(values, np.nan)
     for i in range(len(values)):
         chunk = values[max(0, i - window + 1): i + 1]
         chunk = chunk[np.isfinite(chunk)]
-        out[i] = chunk.mean() if chunk.size else np.nan
+        if chunk.size:
+            out[i] = np.median(chunk)
     return out
+
+
+def panels_of(records: list[dict], validations: list[dict]) -> list[str]:
+    """The panels a run's figure has, top to bottom: the loop panel only if loop clips ran,
+    the validation panel only if the run validated."""
+    panels = ["losses"]
+    if (_series(records, "loop_clips") > 0).any():
+        panels.append("loop")
+    panels.append("w_loop")
+    if validations:
+        panels.append("validation")
+    return panels
 
 
 def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 20) -> Path:
@@ -41,71 +69,93 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 2
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import yaml
 
     run_dir = Path(run_dir)
     records = read_metrics(run_dir)
     if not records:
         raise ValueError(f"{run_dir / 'metrics.jsonl'}: no step recorded yet")
-    weights = {"flow_weight": 0.1, "pose_weight": 10.0}
-    config_path = run_dir / "config.yaml"
-    if config_path.is_file():
-        weights.update((yaml.safe_load(config_path.read_text()) or {}).get("loss", {}))
-    steps = _series(records, "step")
-    w_loop = _series(records, "w_loop")
-    terms = {
-        "total": _series(records, "loss"),
-        f"{weights['flow_weight']:g}·flow": weights["flow_weight"] * _series(records, "flow"),
-        f"{weights['pose_weight']:g}·pose": weights["pose_weight"] * _series(records, "pose"),
-        "w_loop·loop": w_loop * _series(records, "loop"),
-    }
     validations = _read_validations(run_dir)
-    panels = 4 if validations else 3
-    fig, axes = plt.subplots(panels, 1, figsize=(9, 9 + 2.5 * (panels - 3)), sharex=True,
-                             gridspec_kw={"height_ratios": [2, 1, 1.2, 1.4][:panels]})
-    for (name, values), colour in zip(terms.items(), ["black", "tab:blue", "tab:green", "tab:red"]):
-        positive = np.where(values > 0, values, np.nan)
-        axes[0].plot(steps, positive, color=colour, alpha=0.25, linewidth=0.8)
-        axes[0].plot(steps, _smooth(positive, smooth), color=colour, label=name, linewidth=1.6)
-    if np.isfinite(terms["total"]).any() and (terms["total"] > 0).any():
-        axes[0].set_yscale("log")
-    skipped = steps[_series(records, "skipped") > 0]
-    for s in skipped:
-        axes[0].axvline(s, color="orange", alpha=0.5, linewidth=0.8)
-    axes[0].set_ylabel("loss (weighted terms)")
-    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
-    axes[0].set_title(f"{run_dir.name}: {len(records)} steps" + (f", {len(skipped)} skipped" if len(skipped) else ""))
-
-    loop = _series(records, "loop")
-    loop_steps = _series(records, "loop_clips") > 0
-    axes[1].plot(steps[loop_steps], loop[loop_steps], ".", color="tab:red", alpha=0.35, markersize=3)
-    axes[1].plot(steps[loop_steps], _smooth(loop[loop_steps], smooth), color="tab:red", label="L_loop (loop clips)")
-    axes[1].set_ylabel("loop loss")
-    axes[1].legend(loc="upper right", fontsize=8)
-
-    share = _series(records, "loop_grad_share")
-    if np.isfinite(share).any():  # diagnostics: the loop term's share of the gradient norm
-        share_axis = axes[1].twinx()
-        share_axis.plot(steps, share, "o", color="tab:brown", markersize=3, label="‖∇ w·L_loop‖ / ‖∇ total‖")
-        share_axis.set_ylabel("loop gradient share", color="tab:brown")
-        share_axis.legend(loc="upper left", fontsize=8)
-
-    axes[2].step(steps, w_loop, where="post", color="tab:purple", label="w_loop applied")
-    axes[2].set_ylabel("w_loop")
-    axes[panels - 1].set_xlabel("step")
-    lr_axis = axes[2].twinx()
-    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label="learning rate")
-    lr_axis.set_ylabel("lr", color="gray")
-    handles = axes[2].get_legend_handles_labels()[0] + lr_axis.get_legend_handles_labels()[0]
-    axes[2].legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
-    if validations:
-        _plot_validations(axes[3], validations)
+    panels = panels_of(records, validations)
+    heights = [_PANEL_HEIGHTS[p] for p in panels]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 1.6 + 2.6 * sum(heights)), sharex=True,
+                             gridspec_kw={"height_ratios": heights}, squeeze=False)
+    axis_of = dict(zip(panels, axes[:, 0]))
+    _plot_losses(axis_of["losses"], records, _loss_weights(run_dir), smooth, run_dir.name)
+    if "loop" in axis_of:
+        _plot_loop(axis_of["loop"], records, smooth)
+    _plot_w_loop(axis_of["w_loop"], records)
+    if "validation" in axis_of:
+        _plot_validations(axis_of["validation"], validations)
+    axes[-1, 0].set_xlabel("step")
     fig.tight_layout()
     out = Path(out) if out is not None else run_dir / "training.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _loss_weights(run_dir: Path) -> dict:
+    import yaml
+
+    weights = {"flow_weight": 0.1, "pose_weight": 10.0}
+    config_path = run_dir / "config.yaml"
+    if config_path.is_file():
+        weights.update((yaml.safe_load(config_path.read_text()) or {}).get("loss", {}))
+    return weights
+
+
+def _plot_losses(axis, records, weights, smooth, title) -> None:
+    steps = _series(records, "step")
+    terms = {
+        "total": _series(records, "loss"),
+        f"{weights['flow_weight']:g}·flow": weights["flow_weight"] * _series(records, "flow"),
+        f"{weights['pose_weight']:g}·pose": weights["pose_weight"] * _series(records, "pose"),
+        "w_loop·loop": _series(records, "w_loop") * _series(records, "loop"),
+    }
+    for (name, values), colour in zip(terms.items(), ["black", "tab:blue", "tab:green", "tab:red"]):
+        positive = np.where(values > 0, values, np.nan)
+        if not np.isfinite(positive).any():
+            continue  # e.g. w_loop·loop in a run without loop clips: no empty legend entry
+        axis.plot(steps, positive, color=colour, alpha=0.25, linewidth=0.8)
+        axis.plot(steps, moving_median(positive, smooth), color=colour, label=name, linewidth=1.6)
+    if (terms["total"] > 0).any():
+        axis.set_yscale("log")
+    skipped = steps[_series(records, "skipped") > 0]
+    for s in skipped:
+        axis.axvline(s, color="orange", alpha=0.5, linewidth=0.8)
+    axis.set_ylabel("loss (weighted terms)")
+    axis.legend(loc="upper right", fontsize=8, ncol=4)
+    axis.set_title(f"{title}: {len(records)} steps" + (f", {len(skipped)} skipped" if len(skipped) else "")
+                   + (f"; bold: moving median over {smooth} steps" if smooth > 1 else ""))
+
+
+def _plot_loop(axis, records, smooth) -> None:
+    steps = _series(records, "step")
+    loop = _series(records, "loop")
+    on_loop_clips = _series(records, "loop_clips") > 0
+    axis.plot(steps[on_loop_clips], loop[on_loop_clips], ".", color="tab:red", alpha=0.35, markersize=3)
+    axis.plot(steps[on_loop_clips], moving_median(loop[on_loop_clips], smooth), color="tab:red",
+              label="L_loop (loop clips)")
+    axis.set_ylabel("loop loss")
+    axis.legend(loc="upper right", fontsize=8)
+    share = _series(records, "loop_grad_share")
+    if np.isfinite(share).any():  # diagnostics: the loop term's share of the gradient norm
+        share_axis = axis.twinx()
+        share_axis.plot(steps, share, "o", color="tab:brown", markersize=3, label="‖∇ w·L_loop‖ / ‖∇ total‖")
+        share_axis.set_ylabel("loop gradient share", color="tab:brown")
+        share_axis.legend(loc="upper left", fontsize=8)
+
+
+def _plot_w_loop(axis, records) -> None:
+    steps = _series(records, "step")
+    axis.step(steps, _series(records, "w_loop"), where="post", color="tab:purple", label="w_loop applied")
+    axis.set_ylabel("w_loop")
+    lr_axis = axis.twinx()
+    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label="learning rate")
+    lr_axis.set_ylabel("lr", color="gray")
+    handles = axis.get_legend_handles_labels()[0] + lr_axis.get_legend_handles_labels()[0]
+    axis.legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
 
 
 def _read_validations(run_dir: Path) -> list[dict]:
@@ -133,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = make_parser(__doc__)
     p.add_argument("run_dir", type=Path, help="run folder holding metrics.jsonl")
     p.add_argument("--out", type=Path, default=None, help="PNG path (default RUN_DIR/training.png)")
-    p.add_argument("--smooth", type=int, default=20, help="moving-average window in steps (default 20)")
+    p.add_argument("--smooth", type=int, default=20, help="moving-median window in steps (default 20)")
     return p
 
 

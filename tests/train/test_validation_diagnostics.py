@@ -131,3 +131,27 @@ def test_plot_training_draws_the_validation(tmp_path):
     (run / "validation.jsonl").write_text("\n".join(vals) + "\n")
     path = plot_run(run)
     assert path.is_file() and path.stat().st_size > 10_000
+
+
+def test_training_curves_use_a_moving_median_that_ignores_one_spike():
+    """One spiking step leaves the bold curve at the baseline (a mean would jump by spike / window)."""
+    from autoloop.apps.plot_training import moving_median
+
+    values = np.full(30, 2.0)
+    values[10] = 1000.0
+    values[20] = np.nan  # a step without the term is left out of its windows
+    smoothed = moving_median(values, 5)
+    assert np.allclose(smoothed, 2.0)
+    ramp = np.arange(6, dtype=float)
+    assert np.allclose(moving_median(ramp, 3), [0.0, 0.5, 1.0, 2.0, 3.0, 4.0])  # trailing windows
+    assert np.array_equal(moving_median(ramp, 1), ramp)
+
+
+def test_training_figure_has_a_loop_panel_only_for_runs_with_loop_clips():
+    from autoloop.apps.plot_training import panels_of
+
+    plain = [{"step": s, "loss": 1.0, "loop_clips": 0} for s in range(5)]
+    looped = plain[:4] + [{"step": 4, "loss": 1.0, "loop_clips": 2}]
+    assert panels_of(plain, []) == ["losses", "w_loop"]
+    assert panels_of(looped, []) == ["losses", "loop", "w_loop"]
+    assert panels_of(plain, [{"step": 4}]) == ["losses", "w_loop", "validation"]
