@@ -12,11 +12,15 @@
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
 #       --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl kornia==V kornia_rs==V evo==V ...
 #
-# Stages (each timed, each with its own log OUT_DIR/<stage>.log; a failing stage does not stop
-# the later ones): deps, build (CUDA half for the visible architecture), backend, pytest-cuda
-# (ops, model, inference), pytest-train (trainer tests), parity (every kernel CUDA vs CPU),
-# vo-precision (480x640 VO in fp32 and fp16), finetune-cuda (30-step tiny run), torchrun-nccl
-# (the same under torchrun --nproc_per_node 1, NCCL). OUT_DIR/report.md gathers them.
+# Stages (each timed, each with its own log; a failing stage does not stop the later ones): deps,
+# build (CUDA half for the visible architecture), backend, pytest-cuda (ops, model, inference),
+# pytest-train (trainer tests), parity (every kernel CUDA vs CPU), vo-precision (480x640 VO in
+# fp32 and fp16), finetune-cuda (30-step tiny run), torchrun-nccl (the same under torchrun
+# --nproc_per_node 1, NCCL). OUT_DIR gets five files, so that a device call (at most 8 files
+# back) returns them all: report.md (the stages, figures and the tail of each failed stage's
+# log), stages.tsv, parity.json, vo_precision.json and logs.tar.gz (every stage's log). The
+# generated scenes and runs go to a work folder outside OUT_DIR (AUTOLOOP_GPU_WORK, default a
+# new folder under /tmp).
 # Exit status: 0 when every stage that ran passed, 1 otherwise, 2 usage.
 
 set -uo pipefail
@@ -29,69 +33,9 @@ fi
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
 OUT="$(mkdir -p "$1" && cd "$1" && pwd)"
 PY="${PYTHON:-python3}"
+TAG=gpu_check
 cd "$REPO"
-export PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1 OMP_WAIT_POLICY=PASSIVE
-STAGES="$OUT/stages.tsv"
-: > "$STAGES"
-WORK="$OUT/work"
-mkdir -p "$WORK"
-
-# stage NAME GPU_ONLY TIMEOUT_S COMMAND...: run, time and record one stage
-stage() {
-    local name=$1 gpu_only=$2 limit=$3
-    shift 3
-    if [ "$DRY" = 1 ] && [ "$gpu_only" = 1 ]; then
-        printf '%s\tskipped (dry)\t0\n' "$name" >> "$STAGES"
-        echo "[gpu-check] $name: skipped (dry run)"
-        return 0
-    fi
-    echo "[gpu-check] $name ..."
-    local start end rc
-    start=$(date +%s.%N)
-    if declare -F "$1" > /dev/null; then  # a function of this script: timeout runs programs only
-        timeout "$limit" bash -c "$*" > "$OUT/$name.log" 2>&1
-    else
-        timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
-    fi
-    rc=$?
-    end=$(date +%s.%N)
-    local status="passed"
-    [ "$rc" -eq 124 ] && status="timed out (${limit} s)"
-    [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && status="FAILED (exit $rc)"
-    printf '%s\t%s\t%s\n' "$name" "$status" "$(awk "BEGIN { printf \"%.1f\", $end - $start }")" >> "$STAGES"
-    echo "[gpu-check] $name: $status"
-}
-
-deps() {
-    if [ "$DRY" = 0 ] && compgen -G ".whl/*.whl" > /dev/null; then  # wheels for the GPU machine's Python
-        "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-            --target /tmp/autoloop-site .whl/*.whl || return 1
-    fi
-    "$PY" - <<'EOF'
-import importlib, sys
-missing = []
-for name in ("torch", "numpy", "scipy", "cv2", "kornia", "evo", "yaml", "tqdm", "tensorboard", "matplotlib", "pytest"):
-    try:
-        module = importlib.import_module(name)
-        print(f"{name} {getattr(module, '__version__', '')}")
-    except Exception as err:  # noqa: BLE001
-        missing.append(f"{name} ({type(err).__name__}: {err})")
-import torch
-print("cuda available:", torch.cuda.is_available(), torch.version.cuda,
-      torch.cuda.get_device_name(0) if torch.cuda.is_available() else "")
-if missing:
-    sys.exit("missing: " + ", ".join(missing) + " (bring them as wheels in .whl/, see the script's header)")
-EOF
-}
-[ -d /tmp/autoloop-site ] || mkdir -p /tmp/autoloop-site
-export PYTHONPATH="$PYTHONPATH:/tmp/autoloop-site"
-
-build() {
-    local arch
-    arch=$("$PY" -c "import torch; print('%d.%d' % torch.cuda.get_device_capability())") || return 1
-    echo "TORCH_CUDA_ARCH_LIST=$arch"
-    AUTOLOOP_FORCE_CUDA=1 TORCH_CUDA_ARCH_LIST="$arch" MAX_JOBS="$(nproc)" "$PY" setup.py build_ext --inplace
-}
+source "$REPO/scripts/gpu_common.sh"
 
 backend() {
     "$PY" -c "
@@ -134,8 +78,7 @@ torchrun_nccl() {
         --out "$WORK/torchrun" --steps 30 --set model.device=auto --no-progress
 }
 
-export DRY REPO OUT PY WORK
-export -f deps build backend training_data finetune_cuda torchrun_nccl
+export -f backend training_data finetune_cuda torchrun_nccl
 if [ "$DRY" = 1 ]; then
     PARITY_DEVICE=cpu
 else
@@ -154,15 +97,15 @@ stage vo-precision 1 240 bash -c "'$PY' scripts/bench.py vo-precision --device c
 stage finetune-cuda 1 240 finetune_cuda
 stage torchrun-nccl 1 180 torchrun_nccl
 
-"$PY" - "$OUT" "$DRY" <<'EOF'
+{
+    echo "# GPU check$([ "$DRY" = 1 ] && echo ' (dry run: GPU stages skipped)')"
+    echo
+    stages_markdown
+    "$PY" - "$OUT" "$WORK" <<'EOF'
 import json, sys
 from pathlib import Path
-out, dry = Path(sys.argv[1]), sys.argv[2] == "1"
-rows = [line.split("\t") for line in (out / "stages.tsv").read_text().splitlines() if line.strip()]
-lines = ["# GPU check" + (" (dry run: GPU stages skipped)" if dry else ""), "",
-         "| stage | status | seconds |", "|---|---|---|"]
-lines += [f"| {name} | {status} | {seconds} |" for name, status, seconds in rows]
-lines.append(f"| total | | {sum(float(r[2]) for r in rows):.1f} |")
+out, work = Path(sys.argv[1]), Path(sys.argv[2])
+lines = []
 def load(name):
     try:
         return json.loads((out / name).read_text())
@@ -182,14 +125,16 @@ if vo:
     lines.append(f"- speed-up {vo['speedup']:.2f}x; second vs first: ATE {vo['ate_second_vs_first']}, "
                  f"largest position difference {vo['max_position_difference']:.3g}")
 for run in ("finetune", "torchrun"):
-    metrics = out / "work" / run / "metrics.jsonl"
+    metrics = work / run / "metrics.jsonl"
     if metrics.is_file():
         records = [json.loads(l) for l in metrics.read_text().splitlines() if l.strip()]
         times = sorted(r["step_time"] for r in records)
         lines.append(f"- {run}: {len(records)} steps, median step {times[len(times) // 2]:.3f} s, "
                      f"last loss {records[-1]['loss']:.4g}, skipped {records[-1]['skipped_total']}")
-(out / "report.md").write_text("\n".join(lines) + "\n")
 print("\n".join(lines))
 EOF
-if grep -qP '\t(FAILED|timed out)' "$STAGES"; then exit 1; fi
+} > "$OUT/report.md"
+cat "$OUT/report.md"
+pack_logs
+any_stage_failed && exit 1
 exit 0
