@@ -65,7 +65,7 @@ pack_logs() {
     tar -czf "$OUT/logs.tar.gz" -C "$WORK" logs
 }
 
-# 1 when any stage failed or timed out
+# success (exit 0) when any stage failed or timed out
 any_stage_failed() {
     grep -qP '\t(FAILED|timed out)' "$STAGES"
 }
