@@ -9,7 +9,8 @@ the top:
 - the raw loop loss on loop clips, with the loop term's gradient share when diagnostics ran —
   only for runs that sampled loop clips;
 - ``w_loop`` at each step (the paper's figure of the weight during fine-tuning) and the
-  learning rate on a second axis;
+  learning rate on a second axis; the learning rate alone where ``w_loop`` is 0 throughout
+  (pretraining, the ``w_loop = 0`` arm of an ablation);
 - the in-run validation ATE, when the run has ``validation.jsonl``.
 
 Skipped steps are marked.
@@ -25,9 +26,9 @@ import numpy as np
 from autoloop.train.metrics import read_jsonl, read_metrics
 from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["plot_run", "panels_of", "moving_median", "build_parser", "cli"]
+__all__ = ["plot_run", "panels_of", "schedule_series", "moving_median", "build_parser", "cli"]
 
-_PANEL_HEIGHTS = {"losses": 2.0, "loop": 1.0, "w_loop": 1.2, "validation": 1.4}
+_PANEL_HEIGHTS = {"losses": 2.0, "loop": 1.0, "schedule": 1.2, "validation": 1.4}
 
 
 def _series(records, key):
@@ -57,7 +58,7 @@ def panels_of(records: list[dict], validations: list[dict]) -> list[str]:
     panels = ["losses"]
     if (_series(records, "loop_clips") > 0).any():
         panels.append("loop")
-    panels.append("w_loop")
+    panels.append("schedule")
     if validations:
         panels.append("validation")
     return panels
@@ -83,7 +84,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 2
     _plot_losses(axis_of["losses"], records, _loss_weights(run_dir), smooth, run_dir.name)
     if "loop" in axis_of:
         _plot_loop(axis_of["loop"], records, smooth)
-    _plot_w_loop(axis_of["w_loop"], records)
+    _plot_schedule(axis_of["schedule"], records)
     if "validation" in axis_of:
         _plot_validations(axis_of["validation"], validations)
     axes[-1, 0].set_xlabel("step")
@@ -147,14 +148,26 @@ def _plot_loop(axis, records, smooth) -> None:
         share_axis.legend(loc="upper left", fontsize=8)
 
 
-def _plot_w_loop(axis, records) -> None:
+def schedule_series(records: list[dict]) -> list[str]:
+    """What the schedule panel plots: ``w_loop`` and the learning rate, or the learning rate
+    alone when ``w_loop`` is 0 (or unrecorded) at every step, where a flat line says nothing."""
+    w_loop = _series(records, "w_loop")
+    return ["w_loop", "lr"] if (np.nan_to_num(w_loop) != 0).any() else ["lr"]
+
+
+def _plot_schedule(axis, records) -> None:
     steps = _series(records, "step")
-    axis.step(steps, _series(records, "w_loop"), where="post", color="tab:purple", label="w_loop applied")
-    axis.set_ylabel("w_loop")
-    lr_axis = axis.twinx()
-    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label="learning rate")
+    lr_axis = axis
+    if "w_loop" in schedule_series(records):
+        axis.step(steps, _series(records, "w_loop"), where="post", color="tab:purple", label="w_loop applied")
+        axis.set_ylabel("w_loop")
+        lr_axis = axis.twinx()
+    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8,
+                 label="learning rate" if lr_axis is not axis else "learning rate (w_loop = 0 throughout)")
     lr_axis.set_ylabel("lr", color="gray")
-    handles = axis.get_legend_handles_labels()[0] + lr_axis.get_legend_handles_labels()[0]
+    handles = axis.get_legend_handles_labels()[0]
+    if lr_axis is not axis:
+        handles += lr_axis.get_legend_handles_labels()[0]
     axis.legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
 
 

@@ -152,6 +152,17 @@ def test_training_figure_has_a_loop_panel_only_for_runs_with_loop_clips():
 
     plain = [{"step": s, "loss": 1.0, "loop_clips": 0} for s in range(5)]
     looped = plain[:4] + [{"step": 4, "loss": 1.0, "loop_clips": 2}]
-    assert panels_of(plain, []) == ["losses", "w_loop"]
-    assert panels_of(looped, []) == ["losses", "loop", "w_loop"]
-    assert panels_of(plain, [{"step": 4}]) == ["losses", "w_loop", "validation"]
+    assert panels_of(plain, []) == ["losses", "schedule"]
+    assert panels_of(looped, []) == ["losses", "loop", "schedule"]
+    assert panels_of(plain, [{"step": 4}]) == ["losses", "schedule", "validation"]
+
+
+def test_schedule_panel_drops_w_loop_when_it_is_zero_at_every_step():
+    from autoloop.apps.plot_training import schedule_series
+
+    pretraining = [{"step": s, "w_loop": 0.0, "lr": 1e-4} for s in range(5)]
+    unrecorded = [{"step": s, "w_loop": None, "lr": 1e-4} for s in range(5)]
+    finetuning = pretraining[:4] + [{"step": 4, "w_loop": 0.3, "lr": 1e-4}]
+    assert schedule_series(pretraining) == ["lr"]
+    assert schedule_series(unrecorded) == ["lr"]
+    assert schedule_series(finetuning) == ["w_loop", "lr"]
