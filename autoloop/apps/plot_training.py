@@ -157,17 +157,15 @@ def schedule_series(records: list[dict]) -> list[str]:
 
 def _plot_schedule(axis, records) -> None:
     steps = _series(records, "step")
-    lr_axis = axis
     if "w_loop" in schedule_series(records):
         axis.step(steps, _series(records, "w_loop"), where="post", color="tab:purple", label="w_loop applied")
         axis.set_ylabel("w_loop")
-        lr_axis = axis.twinx()
-    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8,
-                 label="learning rate" if lr_axis is not axis else "learning rate (w_loop = 0 throughout)")
+        lr_axis, lr_label = axis.twinx(), "learning rate"
+    else:
+        lr_axis, lr_label = axis, "learning rate (w_loop = 0 throughout)"
+    lr_axis.plot(steps, _series(records, "lr"), color="gray", linestyle="--", linewidth=0.8, label=lr_label)
     lr_axis.set_ylabel("lr", color="gray")
-    handles = axis.get_legend_handles_labels()[0]
-    if lr_axis is not axis:
-        handles += lr_axis.get_legend_handles_labels()[0]
+    handles = [h for ax in dict.fromkeys((axis, lr_axis)) for h in ax.get_legend_handles_labels()[0]]
     axis.legend(handles, [h.get_label() for h in handles], loc="upper right", fontsize=8)
 
 
