@@ -6,7 +6,9 @@ seed sees the same clips in the same steps), then evaluate the result on the hel
 scenes (``autoloop.eval.main``: ATE after Sim(3) alignment, median over trials) and score
 its loop consistency (``autoloop.eval.loop_consistency``: the relative-pose error of the
 ground-truth revisit pairs, rotation in degrees and translation over the extent, the
-quantity the loop loss targets). Everything resumes: a rerun skips finished runs.
+quantity the loop loss targets). The starting weights are scored the same way once, without
+fine-tuning (the ``start`` row: what fine-tuning changed at all). Everything resumes: a rerun
+skips finished runs.
 
 Output in ``out``: ``runs.csv`` / ``runs.json`` (one row per arm and seed), ``results.md``
 (median and interquartile range per arm and metric, the paper's claimed ordering beside the
@@ -47,6 +49,9 @@ ARMS = {
 #: the paper's claim, best first: the agent, then fixed schedules, then no loop loss
 PAPER_ORDER = "ddpg < {constant-w0, constant-1, linear, cosine} < none"
 METRICS = ("ate", "loop_rotation_deg", "loop_translation_rel")
+#: from each run's metrics.jsonl: the w_loop it trained with, and the share of the gradient that
+#: came from the loop term (autoloop/train/diagnostics.py) — why arms differ, or do not
+DIAGNOSTICS = ("w_loop_mean", "loop_grad_share_median")
 
 
 @dataclass(frozen=True)
@@ -134,31 +139,57 @@ def main(cfg: AblationConfig) -> dict:
 
     started = time.perf_counter()
     out = Path(cfg.out)
+    reference = _reference(cfg, out / "start" / "scores.json")
     rows = []
     for seed in cfg.seeds:
         for arm in cfg.arms:
             folder = out / arm / f"seed_{seed}"
             record_path = folder / "scores.json"
             if record_path.is_file():
-                rows.append(json.loads(record_path.read_text()))
+                rows.append({**json.loads(record_path.read_text()), **training_diagnostics(folder / "train")})
                 continue
             t0 = time.perf_counter()
             weights = _train(cfg, arm, seed, folder / "train")
             row = {"arm": arm, "seed": seed, **_score(cfg, weights, folder / "eval"),
                    "seconds": time.perf_counter() - t0}
             atomic_write_text(record_path, json.dumps(row, indent=2) + "\n")
-            rows.append(row)
+            rows.append({**row, **training_diagnostics(folder / "train")})
             print(f"[ablation] {arm} seed {seed}: ATE {row['ate']:.4f} m, loop rotation "
                   f"{row['loop_rotation_deg']} deg, translation {row['loop_translation_rel']}", flush=True)
     summary = summarize(rows, cfg.arms)
     seconds = time.perf_counter() - started
-    atomic_write_text(out / "runs.json", json.dumps({"rows": rows, "summary": summary}, indent=2) + "\n")
-    header = ["arm", "seed", *METRICS, "seconds"]
+    atomic_write_text(out / "runs.json", json.dumps({"reference": reference, "rows": rows, "summary": summary},
+                                                    indent=2) + "\n")
+    header = ["arm", "seed", *METRICS, *DIAGNOSTICS, "seconds"]
     atomic_write_text(out / "runs.csv", ",".join(header) + "\n" + "".join(
         ",".join("" if r.get(k) is None else str(r[k]) for k in header) + "\n" for r in rows))
-    atomic_write_text(out / "results.md", results_markdown(summary, cfg, seconds))
-    plot(rows, cfg.arms, out / "ablation.png")
-    return {"rows": rows, "summary": summary, "seconds": seconds}
+    atomic_write_text(out / "results.md", results_markdown(summary, cfg, seconds, reference, rows))
+    plot(rows, cfg.arms, out / "ablation.png", reference)
+    return {"reference": reference, "rows": rows, "summary": summary, "seconds": seconds}
+
+
+def _reference(cfg: AblationConfig, record_path: Path) -> dict:
+    """The starting weights scored as the arms are, without fine-tuning (read back once written)."""
+    from autoloop.utils.io import atomic_write_text
+
+    if record_path.is_file():
+        return json.loads(record_path.read_text())
+    t0 = time.perf_counter()
+    row = {"arm": "start", "seed": None, **_score(cfg, Path(cfg.weights), record_path.parent / "eval"),
+           "seconds": time.perf_counter() - t0}
+    atomic_write_text(record_path, json.dumps(row, indent=2) + "\n")
+    return row
+
+
+def training_diagnostics(run_dir: Path) -> dict:
+    """Mean ``w_loop`` over the steps and the median loop gradient share over the diagnosed steps."""
+    from autoloop.train.metrics import read_metrics
+
+    records = read_metrics(run_dir)
+    weights = [r["w_loop"] for r in records if r.get("w_loop") is not None]
+    shares = [r["loop_grad_share"] for r in records if r.get("loop_grad_share") is not None]
+    return {"w_loop_mean": float(np.mean(weights)) if weights else None,
+            "loop_grad_share_median": float(np.median(shares)) if shares else None}
 
 
 def summarize(rows: list[dict], arms: list[str]) -> dict:
@@ -166,7 +197,7 @@ def summarize(rows: list[dict], arms: list[str]) -> dict:
     summary = {}
     for arm in arms:
         entry = {}
-        for metric in METRICS:
+        for metric in (*METRICS, *DIAGNOSTICS):
             values = np.array([r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None], float)
             entry[metric] = (None if len(values) == 0 else
                              {"median": float(np.median(values)), "p25": float(np.percentile(values, 25)),
@@ -175,26 +206,40 @@ def summarize(rows: list[dict], arms: list[str]) -> dict:
     return summary
 
 
-def results_markdown(summary: dict, cfg: AblationConfig, seconds: float) -> str:
+def results_markdown(summary: dict, cfg: AblationConfig, seconds: float, reference: Optional[dict] = None,
+                     rows: tuple = ()) -> str:
+    """The table (a ``start`` row first: the starting weights, not fine-tuned), both orderings, the time."""
     def cell(stat):
         return "-" if stat is None else f"{stat['median']:.4g} [{stat['p25']:.4g}, {stat['p75']:.4g}]"
+
+    def plain(value):
+        return "-" if value is None else f"{value:.4g}"
 
     lines = ["# Curriculum ablation", "",
              f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`), seeds "
              f"{list(cfg.seeds)} (the same clips for every arm of a seed); held-out `{cfg.heldout_root}`, "
              f"{cfg.trials} trial(s) per sequence. Cells: median [25th, 75th percentile] over the seeds.", "",
-             "| arm | ATE [m] | loop rotation error [deg] | loop translation error / extent |", "|---|---|---|---|"]
+             "| arm | ATE [m] | loop rotation error [deg] | loop translation error / extent "
+             "| mean w_loop | loop gradient share |", "|---|---|---|---|---|---|"]
+    if reference is not None:
+        lines.append("| start (not fine-tuned) | " + " | ".join(plain(reference.get(m)) for m in METRICS)
+                     + " | - | - |")
     for arm, entry in summary.items():
-        lines.append(f"| {arm} | " + " | ".join(cell(entry[m]) for m in METRICS) + " |")
+        lines.append(f"| {arm} | " + " | ".join(cell(entry[m]) for m in (*METRICS, *DIAGNOSTICS)) + " |")
     ranked = sorted((entry["ate"]["median"], arm) for arm, entry in summary.items() if entry["ate"])
     lines += ["", f"Paper's claimed ordering: {PAPER_ORDER}.",
               "Measured ordering by median ATE: " + " < ".join(arm for _, arm in ranked) + ".",
               "Arms whose interquartile ranges overlap cannot be told apart at this seed count.",
-              "", f"Wall time: {seconds / 60:.1f} min."]
+              "Loop gradient share: |w_loop * grad L_loop| / |grad of the total loss|, median over the steps "
+              "the trainer diagnosed (`diagnostics.every`; `-` where it was off).",
+              "", f"Wall time: {seconds / 60:.1f} min in this process; "
+              f"{sum(r.get('seconds', 0.0) for r in rows) / 60:.1f} min summed over the {len(rows)} runs "
+              "(fine-tuning and scoring each, however many sittings and processes they took)."]
     return "\n".join(lines) + "\n"
 
 
-def plot(rows: list[dict], arms: list[str], path: Path) -> Path:
+def plot(rows: list[dict], arms: list[str], path: Path, reference: Optional[dict] = None) -> Path:
+    """Box plots per metric over the seeds, the starting weights as a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -206,6 +251,9 @@ def plot(rows: list[dict], arms: list[str], path: Path) -> Path:
     for axis, metric in zip(axes, METRICS):
         data = [[r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None] for arm in arms]
         axis.boxplot(data, tick_labels=arms)
+        if reference is not None and reference.get(metric) is not None:
+            axis.axhline(reference[metric], color="gray", linestyle="--", label="start (not fine-tuned)")
+            axis.legend(loc="best", fontsize="small")
         axis.set_title(titles[metric])
         axis.tick_params(axis="x", rotation=30)
     fig.tight_layout()

@@ -28,7 +28,8 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
     torch.save(AutoLoopNet().state_dict(), start)
     cfg = AblationConfig(weights=start, data_root=train_data["root"], loops_db=train_data["db"], heldout_root=heldout,
                          out=tmp_path / "ablation", arms=["none", "constant-1"], seeds=[0], steps=2,
-                         train_overrides=["sampling.num_frames=8", "model.patches_per_image=6", "model.iterations=4"],
+                         train_overrides=["sampling.num_frames=8", "model.patches_per_image=6", "model.iterations=4",
+                                          "diagnostics.every=1"],
                          vo_overrides=["motion_probe_thresh=0.0", "patches_per_frame=16"], revisit_min_gap=16)
     result = main(cfg)
     rows = {r["arm"]: r for r in result["rows"]}
@@ -40,8 +41,18 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
     w = {arm: [json.loads(line)["w_loop"] for line in (cfg.out / arm / "seed_0" / "train" / "metrics.jsonl")
                .read_text().splitlines()] for arm in rows}
     assert w["none"] == [0.0, 0.0] and w["constant-1"] == [1.0, 1.0]
+    # the rows carry what each run trained with: its w_loop and the loop term's share of the gradient
+    assert rows["none"]["w_loop_mean"] == 0.0 and rows["none"]["loop_grad_share_median"] == 0.0
+    assert rows["constant-1"]["w_loop_mean"] == 1.0 and 0.0 < rows["constant-1"]["loop_grad_share_median"] < 1.0
+    assert result["summary"]["constant-1"]["w_loop_mean"]["median"] == 1.0
+    # the starting weights, scored as the arms are but not fine-tuned, head the table
+    reference = result["reference"]
+    assert reference["arm"] == "start" and reference["ate"] > 0 and reference["sequences_with_revisits"] == 1
+    assert all(row["ate"] != reference["ate"] for row in rows.values())  # two steps changed the weights
     text = (cfg.out / "results.md").read_text()
-    assert "| none |" in text and "Paper's claimed ordering" in text and "Wall time" in text
+    assert "| start (not fine-tuned) |" in text and text.index("| start") < text.index("| none |")
+    assert "loop gradient share |" in text and "| 1 [1, 1] |" in text  # constant-1's w_loop
+    assert "Paper's claimed ordering" in text and "Wall time" in text and "summed over the 2 runs" in text
     assert (cfg.out / "ablation.png").stat().st_size > 5000
     again = main(cfg)  # resumes: every run is read back
-    assert again["rows"] == result["rows"]
+    assert again["rows"] == result["rows"] and again["reference"] == reference

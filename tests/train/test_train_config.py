@@ -89,15 +89,33 @@ def test_pretraining_stages_differ_only_in_clip_length_schedule_and_start():
     stage1 = to_dict(load_train_config(REPO / "configs" / "pretrain_synthetic.yaml"))
     stage2 = to_dict(load_train_config(REPO / "configs" / "pretrain_synthetic_stage2.yaml"))
 
-    def flat(tree, prefix=""):
-        out = {}
-        for key, value in tree.items():
-            out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key: value})
-        return out
-
-    a, b = flat(stage1), flat(stage2)
+    a, b = _flat(stage1), _flat(stage2)
     differ = {k for k in a if a[k] != b[k]}
     assert differ == {"steps", "weights", "sampling.num_frames", "model.iterations", "model.structure_only_steps",
                       "optimizer.lr", "optimizer.pct_start"}
     assert (b["sampling.num_frames"], b["model.iterations"]) == (15, 18)  # DPVO's clip
     assert a["weights"] == "scratch" and b["weights"] is None and a["sampling.loop_clip_share"] == 0.0
+
+
+def test_ablation_config_fine_tunes_at_the_pretraining_sizes_with_loop_clips():
+    """configs/ablation_synthetic.yaml is stage 1's clip (160x120 data, 12 patches, 10 frames and
+    iterations) with every clip a loop clip, the loop-loss curriculum left to scripts/ablate.py,
+    a fine-tuning schedule from given weights, and the gradient diagnostics on."""
+    stage1 = to_dict(load_train_config(REPO / "configs" / "pretrain_synthetic.yaml"))
+    ablation = to_dict(load_train_config(REPO / "configs" / "ablation_synthetic.yaml"))
+
+    a, b = _flat(stage1), _flat(ablation)
+    for key in ("max_image_width", "sampling.num_frames", "model.iterations", "model.patches_per_image",
+                "loss.flow_weight", "loss.pose_weight", "sampling.augment.enabled"):
+        assert a[key] == b[key], key
+    assert b["sampling.loop_clip_share"] == 1.0 and b["curriculum.kind"] == "ddpg"  # ablate.py sets each arm's
+    assert b["weights"] is None and b["model.structure_only_steps"] == 0 and b["optimizer.lr"] < a["optimizer.lr"]
+    assert b["diagnostics.every"] > 0 and b["validation.every"] == 0
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    """A nested config dict as {"a.b.c": value}."""
+    out = {}
+    for key, value in tree.items():
+        out.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key: value})
+    return out
