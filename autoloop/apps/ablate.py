@@ -139,23 +139,19 @@ def main(cfg: AblationConfig) -> dict:
 
     started = time.perf_counter()
     out = Path(cfg.out)
-    reference = _reference(cfg, out / "start" / "scores.json")
+    reference = _recorded(out / "start" / "scores.json", lambda: {  # the starting weights, not fine-tuned
+        "arm": "start", "seed": None, **_score(cfg, Path(cfg.weights), out / "start" / "eval")})
     rows = []
     for seed in cfg.seeds:
         for arm in cfg.arms:
             folder = out / arm / f"seed_{seed}"
-            record_path = folder / "scores.json"
-            if record_path.is_file():
-                rows.append({**json.loads(record_path.read_text()), **training_diagnostics(folder / "train")})
-                continue
-            t0 = time.perf_counter()
-            weights = _train(cfg, arm, seed, folder / "train")
-            row = {"arm": arm, "seed": seed, **_score(cfg, weights, folder / "eval"),
-                   "seconds": time.perf_counter() - t0}
-            atomic_write_text(record_path, json.dumps(row, indent=2) + "\n")
+            fresh = not (folder / "scores.json").is_file()
+            row = _recorded(folder / "scores.json", lambda: {"arm": arm, "seed": seed, **_score(
+                cfg, _train(cfg, arm, seed, folder / "train"), folder / "eval")})
             rows.append({**row, **training_diagnostics(folder / "train")})
-            print(f"[ablation] {arm} seed {seed}: ATE {row['ate']:.4f} m, loop rotation "
-                  f"{row['loop_rotation_deg']} deg, translation {row['loop_translation_rel']}", flush=True)
+            if fresh:
+                print(f"[ablation] {arm} seed {seed}: ATE {row['ate']:.4f} m, loop rotation "
+                      f"{row['loop_rotation_deg']} deg, translation {row['loop_translation_rel']}", flush=True)
     summary = summarize(rows, cfg.arms)
     seconds = time.perf_counter() - started
     atomic_write_text(out / "runs.json", json.dumps({"reference": reference, "rows": rows, "summary": summary},
@@ -168,15 +164,14 @@ def main(cfg: AblationConfig) -> dict:
     return {"reference": reference, "rows": rows, "summary": summary, "seconds": seconds}
 
 
-def _reference(cfg: AblationConfig, record_path: Path) -> dict:
-    """The starting weights scored as the arms are, without fine-tuning (read back once written)."""
+def _recorded(record_path: Path, compute) -> dict:
+    """The row a run wrote to ``record_path``; else ``compute()``, timed (``seconds``) and written."""
     from autoloop.utils.io import atomic_write_text
 
     if record_path.is_file():
         return json.loads(record_path.read_text())
     t0 = time.perf_counter()
-    row = {"arm": "start", "seed": None, **_score(cfg, Path(cfg.weights), record_path.parent / "eval"),
-           "seconds": time.perf_counter() - t0}
+    row = {**compute(), "seconds": time.perf_counter() - t0}
     atomic_write_text(record_path, json.dumps(row, indent=2) + "\n")
     return row
 
