@@ -22,7 +22,8 @@
 # weights), report.md (stages, step time, losses, the held-out table against the baseline and
 # the goal), run.tar.gz (metrics.jsonl, config.yaml, both results.json), stages.tsv and
 # logs.tar.gz. Everything else stays in the work folder (AUTOLOOP_GPU_WORK, default under /tmp).
-# --dry makes every size tiny (2 steps of 3 iterations, 20-frame scenes, 1 trial of 12 frames) on the
+# --dry makes every size tiny (2 steps of 3 iterations, 20-frame scenes, 1 trial of 12 frames with
+# 16 patches each; random weights, so no motion-probe skip) on the
 # CPU: a check of the script itself (tests/test_gpu_check.py), not a training run.
 # Exit status: 0 when every stage that ran passed, 1 otherwise, 2 usage.
 
@@ -54,7 +55,7 @@ CONFIG=configs/pretrain_synthetic_stage2.yaml
 if [ "$DRY" = 1 ]; then
     TRAIN_SCENES=2 TRAIN_FRAMES=20 HELDOUT_SCENES=1 HELDOUT_FRAMES=20 TRIALS=1 DEVICE=cpu
     PROBE_STEPS=2 SIZE=(--set model.iterations=3 --set sampling.num_frames=10 --set model.patches_per_image=4)
-    EVAL_SIZE=(--max-frames 12 --set motion_probe_thresh=0.0)  # random weights: no probe skip
+    EVAL_SIZE=(--max-frames 12 --set motion_probe_thresh=0.0 --set patches_per_frame=16)
 else
     TRAIN_SCENES=20 TRAIN_FRAMES=300 HELDOUT_SCENES=4 HELDOUT_FRAMES=200 TRIALS=${TRIALS:-5} DEVICE=cuda
     PROBE_STEPS=12 SIZE=() EVAL_SIZE=()

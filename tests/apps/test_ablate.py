@@ -14,7 +14,7 @@ def heldout(tmp_path_factory):
     from autoloop.data.synthetic import SyntheticConfig, generate
 
     root = tmp_path_factory.mktemp("ablation_heldout")
-    generate(root / "room_revisit_h", SyntheticConfig(frames=48, width=160, height=120, seed=901, world="room",
+    generate(root / "room_revisit_h", SyntheticConfig(frames=40, width=160, height=120, seed=901, world="room",
                                                       speed=0.25, path="loop", laps=2))
     return root
 
@@ -30,7 +30,7 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
                          out=tmp_path / "ablation", arms=["none", "constant-1"], seeds=[0], steps=2,
                          train_overrides=["sampling.num_frames=8", "model.patches_per_image=6", "model.iterations=4",
                                           "diagnostics.every=1"],
-                         vo_overrides=["motion_probe_thresh=0.0", "patches_per_frame=16"], revisit_min_gap=16)
+                         vo_overrides=["motion_probe_thresh=0.0", "patches_per_frame=8"], revisit_min_gap=16)
     result = main(cfg)
     rows = {r["arm"]: r for r in result["rows"]}
     assert set(rows) == {"none", "constant-1"}

@@ -100,11 +100,11 @@ def test_bad_image_stops_or_is_skipped_and_poseless_sequence(tiny_scenes, tiny_o
                    progress=False, report=False)
 
 
-def test_gt_filter_drops_low_overlap_pairs(tiny_scenes, tiny_overrides, tmp_path):
-    cfg = load_config(LoopConfig, None, tiny_overrides)
-    plain = build_main(cfg, tiny_scenes, tmp_path / "plain.db", progress=False, report=False, workers=1)
+def test_gt_filter_drops_low_overlap_pairs(tiny_scenes, tiny_overrides, tiny_database, tmp_path):
+    """The same build with --gt-filter 0.9 keeps exactly the unfiltered build's pairs of overlap >= 0.9."""
+    cfg = load_config(LoopConfig, None, tiny_overrides)  # tiny_database's configuration, built the same way
     filt = build_main(cfg, tiny_scenes, tmp_path / "filt.db", progress=False, report=False, workers=1, gt_filter=0.9)
-    with LoopDatabase.open(plain) as a, LoopDatabase.open(filt) as b:
+    with LoopDatabase.open(tiny_database) as a, LoopDatabase.open(filt) as b:
         keep = [p.row() for p in a.pairs() if p.gt_overlap >= 0.9]
         assert [p.row() for p in b.pairs()] == keep
         assert 0 < len(keep) < len(a) and b.summary()["gt_filtered"] == len(a) - len(keep)

@@ -88,7 +88,7 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
     from autoloop.train import main
 
     validation = {"every": 2, "root": heldout_scene, "sequences": ["street_loop_h"], "trials": 1,
-                  "vo_config": "configs/vo/synthetic.yaml", "vo_overrides": ["motion_probe_thresh=0.0"]}
+                  "vo_config": "configs/vo/synthetic.yaml", "vo_overrides": ["motion_probe_thresh=0.0", "patches_per_frame=16"]}
     cfg = _with(tiny_cfg, steps=3, out=tmp_path / "run", validation=validation,
                 logging={"progress": False, "tensorboard": True})
     summary = main(cfg, validator=Validator(cfg.validation, cfg.out, cfg.data_roots, "cpu"))
