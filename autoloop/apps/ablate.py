@@ -10,8 +10,9 @@ quantity the loop loss targets). The starting weights are scored the same way on
 fine-tuning (the ``start`` row: what fine-tuning changed at all). Everything resumes: a rerun
 skips finished runs.
 
-Output in ``out``: ``runs.csv`` / ``runs.json`` (one row per arm and seed), ``results.md``
-(median and interquartile range per arm and metric, the paper's claimed ordering beside the
+Output in ``out`` (``autoloop.apps.ablation_report``): ``runs.csv`` / ``runs.json`` (one row per
+arm and seed), ``results.md`` (median and interquartile range per arm and metric, each arm's
+per-seed difference from ``none`` with a sign test, the paper's claimed ordering beside the
 measured one, wall time) and ``ablation.png`` (box plots).
 
     python scripts/ablate.py --weights weights/dpvo_synthetic.pth --data-root data/revisit \\
@@ -33,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 
+from autoloop.apps.ablation_report import DIAGNOSTICS, METRICS, paired_against, plot, results_markdown, summarize
 from autoloop.utils.cli import make_parser, run_cli
 
 __all__ = ["ARMS", "AblationConfig", "main", "build_parser", "cli"]
@@ -46,12 +48,6 @@ ARMS = {
     "linear": {"kind": "linear"},
     "cosine": {"kind": "cosine"},
 }
-#: the paper's claim, best first: the agent, then fixed schedules, then no loop loss
-PAPER_ORDER = "ddpg < {constant-w0, constant-1, linear, cosine} < none"
-METRICS = ("ate", "loop_rotation_deg", "loop_translation_rel")
-#: from each run's metrics.jsonl: the w_loop it trained with, and the share of the gradient that
-#: came from the loop term (autoloop/train/diagnostics.py) — why arms differ, or do not
-DIAGNOSTICS = ("w_loop_mean", "loop_grad_share_median")
 
 
 @dataclass(frozen=True)
@@ -123,7 +119,8 @@ def _score(cfg: AblationConfig, weights: Path, folder: Path) -> dict:
             raise RuntimeError(f"{folder}: {seq.name} failed: {seq.reason}")
         ates.append(seq.median_ate)
         gt = read_tum(folder / seq.groundtruth).camera_to_world
-        per_trial = [loop_consistency(read_tum(folder / t.trajectory).camera_to_world, gt, revisit_pairs(gt, min_gap=cfg.revisit_min_gap))
+        pairs = revisit_pairs(gt, min_gap=cfg.revisit_min_gap)
+        per_trial = [loop_consistency(read_tum(folder / t.trajectory).camera_to_world, gt, pairs)
                      for t in seq.ok_trials]
         if per_trial[0]["pairs"]:
             rotations.append(float(np.median([r["rotation_deg"] for r in per_trial])))
@@ -153,15 +150,20 @@ def main(cfg: AblationConfig) -> dict:
                 print(f"[ablation] {arm} seed {seed}: ATE {row['ate']:.4f} m, loop rotation "
                       f"{row['loop_rotation_deg']} deg, translation {row['loop_translation_rel']}", flush=True)
     summary = summarize(rows, cfg.arms)
+    paired = paired_against(rows, cfg.arms) if "none" in cfg.arms else {}
     seconds = time.perf_counter() - started
-    atomic_write_text(out / "runs.json", json.dumps({"reference": reference, "rows": rows, "summary": summary},
-                                                    indent=2) + "\n")
-    header = ["arm", "seed", *METRICS, *DIAGNOSTICS, "seconds"]
-    atomic_write_text(out / "runs.csv", ",".join(header) + "\n" + "".join(
-        ",".join("" if r.get(k) is None else str(r[k]) for k in header) + "\n" for r in rows))
-    atomic_write_text(out / "results.md", results_markdown(summary, cfg, seconds, reference, rows))
+    atomic_write_text(out / "runs.json", json.dumps({"reference": reference, "rows": rows, "summary": summary,
+                                                     "paired_with_none": paired}, indent=2) + "\n")
+    columns = ["arm", "seed", *METRICS, *DIAGNOSTICS, "seconds"]
+    atomic_write_text(out / "runs.csv", ",".join(columns) + "\n" + "".join(
+        ",".join("" if r.get(k) is None else str(r[k]) for k in columns) + "\n" for r in rows))
+    header = (f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`), seeds "
+              f"{list(cfg.seeds)} (the same clips for every arm of a seed); held-out `{cfg.heldout_root}`, "
+              f"{cfg.trials} trial(s) per sequence. Cells: median [25th, 75th percentile] over the seeds.")
+    atomic_write_text(out / "results.md", results_markdown(summary, header, seconds, reference, rows, paired))
     plot(rows, cfg.arms, out / "ablation.png", reference)
-    return {"reference": reference, "rows": rows, "summary": summary, "seconds": seconds}
+    return {"reference": reference, "rows": rows, "summary": summary, "paired_with_none": paired,
+            "seconds": seconds}
 
 
 def _recorded(record_path: Path, compute) -> dict:
@@ -185,77 +187,6 @@ def training_diagnostics(run_dir: Path) -> dict:
     shares = [r["loop_grad_share"] for r in records if r.get("loop_grad_share") is not None]
     return {"w_loop_mean": float(np.mean(weights)) if weights else None,
             "loop_grad_share_median": float(np.median(shares)) if shares else None}
-
-
-def summarize(rows: list[dict], arms: list[str]) -> dict:
-    """Per arm and metric: median, 25th and 75th percentile over the seeds, and the count."""
-    summary = {}
-    for arm in arms:
-        entry = {}
-        for metric in (*METRICS, *DIAGNOSTICS):
-            values = np.array([r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None], float)
-            entry[metric] = (None if len(values) == 0 else
-                             {"median": float(np.median(values)), "p25": float(np.percentile(values, 25)),
-                              "p75": float(np.percentile(values, 75)), "n": int(len(values))})
-        summary[arm] = entry
-    return summary
-
-
-def results_markdown(summary: dict, cfg: AblationConfig, seconds: float, reference: Optional[dict] = None,
-                     rows: tuple = ()) -> str:
-    """The table (a ``start`` row first: the starting weights, not fine-tuned), both orderings, the time."""
-    def cell(stat):
-        return "-" if stat is None else f"{stat['median']:.4g} [{stat['p25']:.4g}, {stat['p75']:.4g}]"
-
-    def plain(value):
-        return "-" if value is None else f"{value:.4g}"
-
-    lines = ["# Curriculum ablation", "",
-             f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`), seeds "
-             f"{list(cfg.seeds)} (the same clips for every arm of a seed); held-out `{cfg.heldout_root}`, "
-             f"{cfg.trials} trial(s) per sequence. Cells: median [25th, 75th percentile] over the seeds.", "",
-             "| arm | ATE [m] | loop rotation error [deg] | loop translation error / extent "
-             "| mean w_loop | loop gradient share |", "|---|---|---|---|---|---|"]
-    if reference is not None:
-        lines.append("| start (not fine-tuned) | " + " | ".join(plain(reference.get(m)) for m in METRICS)
-                     + " | - | - |")
-    for arm, entry in summary.items():
-        lines.append(f"| {arm} | " + " | ".join(cell(entry[m]) for m in (*METRICS, *DIAGNOSTICS)) + " |")
-    ranked = sorted((entry["ate"]["median"], arm) for arm, entry in summary.items() if entry["ate"])
-    lines += ["", f"Paper's claimed ordering: {PAPER_ORDER}.",
-              "Measured ordering by median ATE: " + " < ".join(arm for _, arm in ranked) + ".",
-              "Arms whose interquartile ranges overlap cannot be told apart at this seed count.",
-              "Loop gradient share: |w_loop * grad L_loop| / |grad of the total loss|, median over the steps "
-              "the trainer diagnosed (`diagnostics.every`; `-` where it was off).",
-              "", f"Wall time: {seconds / 60:.1f} min in this process; "
-              f"{sum(r.get('seconds', 0.0) for r in rows) / 60:.1f} min summed over the {len(rows)} runs "
-              "(fine-tuning and scoring each, however many sittings and processes they took)."]
-    return "\n".join(lines) + "\n"
-
-
-def plot(rows: list[dict], arms: list[str], path: Path, reference: Optional[dict] = None) -> Path:
-    """Box plots per metric over the seeds, the starting weights as a dashed line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    titles = {"ate": "ATE [m]", "loop_rotation_deg": "loop rotation error [deg]",
-              "loop_translation_rel": "loop translation error / extent"}
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4))
-    for axis, metric in zip(axes, METRICS):
-        data = [[r[metric] for r in rows if r["arm"] == arm and r.get(metric) is not None] for arm in arms]
-        axis.boxplot(data, tick_labels=arms)
-        if reference is not None and reference.get(metric) is not None:
-            axis.axhline(reference[metric], color="gray", linestyle="--", label="start (not fine-tuned)")
-            axis.legend(loc="best", fontsize="small")
-        axis.set_title(titles[metric])
-        axis.tick_params(axis="x", rotation=30)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -53,6 +53,10 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
     assert "| start (not fine-tuned) |" in text and text.index("| start") < text.index("| none |")
     assert "loop gradient share |" in text and "| 1 [1, 1] |" in text  # constant-1's w_loop
     assert "Paper's claimed ordering" in text and "Wall time" in text and "summed over the 2 runs" in text
+    # constant-1 paired with none on seed 0: one difference, its sign, the sign test's p
+    paired = result["paired_with_none"]["constant-1"]["ate"]
+    assert paired["seeds"] == [0] and paired["differences"] == [rows["constant-1"]["ate"] - rows["none"]["ate"]]
+    assert "## Paired with `none`" in text and "With 1 seed the smallest possible p is 0.5." in text
     assert (cfg.out / "ablation.png").stat().st_size > 5000
     again = main(cfg)  # resumes: every run is read back
     assert again["rows"] == result["rows"] and again["reference"] == reference
