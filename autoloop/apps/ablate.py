@@ -157,7 +157,9 @@ def main(cfg: AblationConfig) -> dict:
     columns = ["arm", "seed", *METRICS, *DIAGNOSTICS, "seconds"]
     atomic_write_text(out / "runs.csv", ",".join(columns) + "\n" + "".join(
         ",".join("" if r.get(k) is None else str(r[k]) for k in columns) + "\n" for r in rows))
-    header = (f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`), seeds "
+    overrides = "".join(f" `{o}`" for o in cfg.train_overrides)
+    header = (f"From `{cfg.weights}`, {cfg.steps} fine-tuning steps per run (`{cfg.train_config}`"
+              f"{', with' + overrides if overrides else ''}), seeds "
               f"{list(cfg.seeds)} (the same clips for every arm of a seed); held-out `{cfg.heldout_root}`, "
               f"{cfg.trials} trial(s) per sequence. Cells: median [25th, 75th percentile] over the seeds.")
     atomic_write_text(out / "results.md", results_markdown(summary, header, seconds, reference, rows, paired))

@@ -56,6 +56,7 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
     # constant-1 paired with none on seed 0: one difference, its sign, the sign test's p
     paired = result["paired_with_none"]["constant-1"]["ate"]
     assert paired["seeds"] == [0] and paired["differences"] == [rows["constant-1"]["ate"] - rows["none"]["ate"]]
+    assert "with `sampling.num_frames=8` `model.patches_per_image=6`" in text  # the overrides in the header
     assert "## Paired with `none`" in text and "With 1 seed the smallest possible p is 0.5." in text
     assert (cfg.out / "ablation.png").stat().st_size > 5000
     again = main(cfg)  # resumes: every run is read back
