@@ -11,7 +11,9 @@ import sys
 import tarfile
 from pathlib import Path
 
+import pytest
 import torch
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ["deps", "build", "backend", "pytest-cuda", "pytest-train", "parity", "vo-precision",
@@ -63,40 +65,57 @@ def test_usage_error_exits_2(tmp_path):
     assert result.returncode == 2 and "usage" in result.stderr
 
 
-def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path):
+@pytest.mark.parametrize("start", ["weights", "scratch"])
+def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, start):
     """The GPU pretraining call, tiny and on the CPU: it generates both scene sets, probes the
-    step time, trains from the given weights, scores the result and the baseline on the
-    held-out scenes, and leaves the trained weights (loadable with strict keys) in OUT_DIR."""
+    step time, trains from the given weights (or stage 1 from random weights, then stage 2 from
+    stage 1's model), scores the result and the baseline on the held-out scenes, and leaves the
+    trained weights (loadable with strict keys) in OUT_DIR."""
     from autoloop.model.checkpoint import load_model
     from autoloop.model.network import AutoLoopNet
 
     torch.manual_seed(0)
-    start = AutoLoopNet()
+    reference = AutoLoopNet()  # the start weights, or a random draw that training must leave
     weights = tmp_path / "start.pth"
-    torch.save(start.state_dict(), weights)
+    torch.save(reference.state_dict(), weights)
     out = tmp_path / "out"
-    result = _run("gpu_pretrain.sh", "--dry", out, weights, 1, tmp_path=tmp_path)
+    result = _run("gpu_pretrain.sh", "--dry", out, weights if start == "weights" else "scratch", 1, tmp_path=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     rows = _stages(out)
     assert [r[0] for r in rows] == PRETRAIN_STAGES
     assert all(status == ("skipped (dry)" if name == "build" else "passed") for name, status, _ in rows), rows
     _comes_back_whole(out, {"model.pth", "report.md", "run.tar.gz", "stages.tsv", "logs.tar.gz"})
     trained = load_model(out / "model.pth", model=AutoLoopNet())  # strict keys
-    changed = [k for k, v in trained.state_dict().items() if not torch.equal(v, start.state_dict()[k])]
-    assert changed, "two training steps left every weight as it was"
+    changed = [k for k, v in trained.state_dict().items() if not torch.equal(v, reference.state_dict()[k])]
+    assert changed, "training left every weight as it was"
+    runs = ["run"] + (["run_stage1"] if start == "scratch" else [])
     with tarfile.open(out / "run.tar.gz") as run:
-        assert set(run.getnames()) == {"run/metrics.jsonl", "run/config.yaml", "heldout/results.json",
-                                       "baseline/results.json"}
-        metrics = [json.loads(line) for line in run.extractfile("run/metrics.jsonl").read().splitlines()]
-    assert len(metrics) == 2 and all(r["pose"] > 0 for r in metrics)
+        assert set(run.getnames()) == {f"{r}/{f}" for r in runs for f in ("metrics.jsonl", "config.yaml")} | {
+            "heldout/results.json", "baseline/results.json"}
+        metrics = {r: [json.loads(line) for line in run.extractfile(f"{r}/metrics.jsonl").read().splitlines()]
+                   for r in runs}
+        configs = {r: yaml.safe_load(run.extractfile(f"{r}/config.yaml")) for r in runs}
+    assert len(metrics["run"]) == 2 and all(r["pose"] > 0 for r in metrics["run"])
     report = (out / "report.md").read_text()
-    assert "Probe: median" in report and "| room_loop_000 |" in report
+    assert "Probe, stage2: median" in report and "| room_loop_000 |" in report
+    if start == "scratch":
+        # stage 1 from random weights with one structure-only step, stage 2 from stage 1's model
+        assert "Probe, stage1: median" in report and "Run, stage 1: 2 steps" in report
+        assert configs["run_stage1"]["weights"] == "scratch"
+        assert configs["run_stage1"]["model"]["structure_only_steps"] == 1
+        assert configs["run"]["weights"].endswith("run_stage1/model.pth")
+        # poses held at the truth (no pose loss) in the warm-up step, then free
+        assert [(r["structure_only"], r["pose"] > 0) for r in metrics["run_stage1"]] == [(1, False), (0, True)]
 
 
 def test_pretrain_refuses_missing_weights_and_bad_minutes(tmp_path):
     missing = _run("gpu_pretrain.sh", tmp_path / "out", tmp_path / "none.pth", 5, tmp_path=tmp_path, timeout=30)
-    assert missing.returncode == 2 and "none.pth: no such weights file" in missing.stderr
+    assert missing.returncode == 2 and "none.pth: no such weights file (or 'scratch'" in missing.stderr
     weights = tmp_path / "w.pth"
     weights.write_bytes(b"")
     bad = _run("gpu_pretrain.sh", tmp_path / "out", weights, "soon", tmp_path=tmp_path, timeout=30)
     assert bad.returncode == 2 and "MINUTES must be a positive number" in bad.stderr
+    env = dict(os.environ, STAGE1_SHARE="1")
+    share = subprocess.run(["bash", str(REPO / "scripts" / "gpu_pretrain.sh"), str(tmp_path / "out"), "scratch", "5"],
+                           cwd=REPO, env=env, capture_output=True, text=True, timeout=30)
+    assert share.returncode == 2 and "STAGE1_SHARE must be a number strictly between 0 and 1" in share.stderr
