@@ -34,7 +34,7 @@ from typing import Optional
 from autoloop.config import REPO_ROOT
 from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["Stage", "RECIPE", "TRAINING_SCENES", "PretrainConfig", "main", "build_parser", "cli"]
+__all__ = ["Stage", "RECIPE", "TRAINING_SCENES", "VALIDATION_SCENES", "PretrainConfig", "main", "build_parser", "cli"]
 
 
 @dataclass(frozen=True)
@@ -46,17 +46,25 @@ class Stage:
     overrides: tuple[str, ...] = ()
     #: None: random weights (``--from-scratch``); else the stage whose model it starts from
     starts_from: Optional[str] = None
+    #: in-run validation every this many steps (and after the last), about every 20-25 min on
+    #: a 2-core CPU: a validation costs about 5 min there (200 frames of VO)
+    validate_every: int = 500
 
 
 RECIPE = (
-    Stage("stage1", REPO_ROOT / "configs" / "pretrain_synthetic.yaml"),
-    Stage("stage2", REPO_ROOT / "configs" / "pretrain_synthetic_stage2.yaml", starts_from="stage1"),
+    Stage("stage1", REPO_ROOT / "configs" / "pretrain_synthetic.yaml", validate_every=500),
+    Stage("stage2", REPO_ROOT / "configs" / "pretrain_synthetic_stage2.yaml", starts_from="stage1",
+          validate_every=250),
     Stage("continuation", REPO_ROOT / "configs" / "pretrain_synthetic_stage2.yaml",
-          ("steps=1000", "optimizer.lr=5.0e-5"), starts_from="stage2"),
+          ("steps=1000", "optimizer.lr=5.0e-5"), starts_from="stage2", validate_every=250),
 )
 #: the training scenes (``make_synthetic.py`` flags of the README's recipe): 20 scenes, 6000 frames
 TRAINING_SCENES = {"num_sequences": 20, "world": "mixed", "path": "mixed", "frames": 300, "width": 160,
                    "height": 120, "seed": 100}
+#: the in-run validation's scenes: a room loop and a street figure-eight of 100 frames, seeds of
+#: their own (neither the training scenes nor the held-out test scenes of seed 5000)
+VALIDATION_SCENES = {**TRAINING_SCENES, "num_sequences": 2, "frames": 100, "seed": 6000}
+VALIDATION_VO_CONFIG = REPO_ROOT / "configs" / "vo" / "synthetic.yaml"
 
 
 @dataclass(frozen=True)
@@ -72,8 +80,11 @@ class PretrainConfig:
     until: Optional[str] = None
     #: ``KEY=VALUE`` for every stage, after its own
     overrides: list[str] = field(default_factory=list)
-    #: the scenes' settings over TRAINING_SCENES (e.g. ``{"frames": 40}`` for a quick look)
+    #: the scenes' settings over TRAINING_SCENES (e.g. ``{"frames": 40}`` for a quick look); the
+    #: validation scenes take them too, but keep their own count and seed
     scene_changes: dict = field(default_factory=dict)
+    #: where the validation scenes are (rendered there when missing); None: no in-run validation
+    validation_root: Optional[Path] = Path("data/pretrain_val")
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -92,23 +103,43 @@ def stages_to_run(until: Optional[str]) -> tuple[Stage, ...]:
     return RECIPE if until is None else RECIPE[:names.index(until) + 1]
 
 
-def _render_scenes(cfg: PretrainConfig) -> None:
+def _render_scenes(cfg: PretrainConfig) -> list[str]:
+    """Render what is missing of both scene sets; returns the validation sequences' names."""
     from autoloop.data.synthetic import main as synthetic_main
     from autoloop.data.synthetic.config import SyntheticConfig
 
     # sequences already written with these settings are kept (make_synthetic skips them)
     synthetic_main(SyntheticConfig(**{**TRAINING_SCENES, **cfg.scene_changes}), cfg.data_root, progress=cfg.progress)
+    if cfg.validation_root is None:
+        return []
+    own = {key: VALIDATION_SCENES[key] for key in ("num_sequences", "seed")}
+    folders = synthetic_main(SyntheticConfig(**{**VALIDATION_SCENES, **cfg.scene_changes, **own}),
+                             cfg.validation_root, progress=cfg.progress)
+    return [Path(folder).relative_to(cfg.validation_root).as_posix() for folder in folders]
 
 
-def _stage_config(cfg: PretrainConfig, stage: Stage):
+def _stage_config(cfg: PretrainConfig, stage: Stage, validation_sequences: list[str]):
     from autoloop.train import load_train_config
     from autoloop.train.config import SCRATCH
 
-    train_cfg = load_train_config(stage.config, [*stage.overrides, *cfg.overrides])
+    validation = []
+    if cfg.validation_root is not None:  # before the user's overrides, which may change any of it
+        validation = [f"validation.every={stage.validate_every}", "validation.dataset=tartanair",
+                      f"validation.root={cfg.validation_root}", f"validation.vo_config={VALIDATION_VO_CONFIG}",
+                      f"validation.sequences=[{', '.join(validation_sequences)}]"]
+    train_cfg = load_train_config(stage.config, [*stage.overrides, *validation, *cfg.overrides])
     weights = Path(SCRATCH) if stage.starts_from is None else cfg.out / stage.starts_from / "model.pth"
     return dataclasses.replace(train_cfg, data_roots=[cfg.data_root], weights=weights,
                                out=cfg.out / stage.name,
                                logging=dataclasses.replace(train_cfg.logging, progress=cfg.progress))
+
+
+def _validator(train_cfg):
+    if train_cfg.validation.every == 0:
+        return None
+    from autoloop.eval.validation import Validator
+
+    return Validator(train_cfg.validation, train_cfg.out, train_cfg.data_roots, train_cfg.model.device)
 
 
 def main(cfg: PretrainConfig) -> dict:
@@ -121,7 +152,7 @@ def main(cfg: PretrainConfig) -> dict:
     from autoloop.train import main as train_main
     from autoloop.train.checkpoints import list_checkpoints
 
-    _render_scenes(cfg)
+    validation_sequences = _render_scenes(cfg)
     summaries, stopped_in, model, trained_minutes = [], None, None, 0.0
     for stage in stages_to_run(cfg.until):
         remaining = None
@@ -130,13 +161,13 @@ def main(cfg: PretrainConfig) -> dict:
             if remaining <= 0:
                 stopped_in = stage.name
                 break
-        train_cfg = _stage_config(cfg, stage)
+        train_cfg = _stage_config(cfg, stage, validation_sequences)
         print(f"[pretrain] {stage.name}: {train_cfg.steps} steps of {stage.config.name}"
               f"{' ' + ' '.join(stage.overrides) if stage.overrides else ''}, from "
               f"{'random weights' if stage.starts_from is None else train_cfg.weights}", flush=True)
         started = time.monotonic()
         summary = train_main(train_cfg, resume=bool(list_checkpoints(train_cfg.out)),
-                             time_limit_minutes=remaining)
+                             time_limit_minutes=remaining, validator=_validator(train_cfg))
         trained_minutes += (time.monotonic() - started) / 60.0
         summaries.append({"stage": stage.name, **{k: v for k, v in summary.items() if k != "last"}})
         model = summary["model"]
@@ -165,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trainer config override for every stage (repeatable)")
     p.add_argument("--scene", dest="scene_changes", action="append", default=[], metavar="KEY=VALUE",
                    help=f"training-scene setting over the recipe's ({', '.join(TRAINING_SCENES)}; repeatable)")
+    p.add_argument("--validation-root", type=Path, default=defaults.validation_root,
+                   help="the in-run validation's scenes (rendered if missing)")
+    p.add_argument("--no-validation", action="store_true", help="no in-run validation")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -186,7 +220,9 @@ def cli(argv=None) -> int:
     def body() -> int:
         main(PretrainConfig(data_root=args.data_root, out=args.out, time_limit_minutes=args.time_limit,
                             until=args.until, overrides=list(args.overrides),
-                            scene_changes=_scene_changes(args.scene_changes), progress=not args.no_progress))
+                            scene_changes=_scene_changes(args.scene_changes),
+                            validation_root=None if args.no_validation else args.validation_root,
+                            progress=not args.no_progress))
         return 0
 
     return run_cli(body)

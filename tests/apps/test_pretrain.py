@@ -13,13 +13,15 @@ import yaml
 from autoloop.apps.pretrain import RECIPE, PretrainConfig, cli, main
 
 TINY = ["steps=2", "model.iterations=2", "model.patches_per_image=4", "model.structure_only_steps=1",
-        "logging.tensorboard=false"]
+        "logging.tensorboard=false", "validation.max_frames=12",
+        # random weights barely move: no motion probe, so that the 12 frames are tracked and scored
+        "validation.vo_overrides=[patches_per_frame=16, motion_probe_thresh=0.0]"]
 SCENES = {"num_sequences": 2, "frames": 40}
 
 
 def _config(tmp_path, data_root, name, **changes) -> PretrainConfig:
     return PretrainConfig(data_root=data_root, out=tmp_path / name, overrides=TINY, scene_changes=SCENES,
-                          progress=False, **changes)
+                          validation_root=data_root.parent / "validation_scenes", progress=False, **changes)
 
 
 def _run_dir(result):
@@ -52,6 +54,15 @@ def test_stages_chain_from_random_weights(uninterrupted):
     # the recipe's own settings, under the overrides: stage 2's clip, the continuation's lr
     assert configs["stage1"]["sampling"]["num_frames"] == 10 and configs["stage2"]["sampling"]["num_frames"] == 15
     assert configs["stage2"]["optimizer"]["lr"] == 1.0e-4 and configs["continuation"]["optimizer"]["lr"] == 5.0e-5
+    # each stage validated after its last step, on the two validation scenes (seed 6000, not training's)
+    assert sorted(p.parent.name for p in (tmp_path / "validation_scenes").glob("*/pose_left.txt")) == [
+        "room_loop_000", "street_figure8_001"]
+    for stage in RECIPE:
+        records = [json.loads(line) for line in
+                   (tmp_path / "straight" / stage.name / "validation.jsonl").read_text().splitlines()]
+        assert [(r["step"], r["sequences"], r["failed"]) for r in records] == [(2, 2, 0)], stage.name
+        assert records[0]["ate_relative_mean"] > 0  # scored, through eval.py's evo ATE
+        assert configs[stage.name]["validation"]["every"] == stage.validate_every
     stage1 = [json.loads(line) for line in (tmp_path / "straight" / "stage1" / "metrics.jsonl").read_text().splitlines()]
     assert [r["structure_only"] for r in stage1] == [1, 0]
 
