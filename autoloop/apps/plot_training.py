@@ -1,7 +1,11 @@
-"""``scripts/plot_training.py RUN_DIR``: the loss curves and ``w_loop`` over the steps of a run.
+"""``scripts/plot_training.py RUN_DIR [RUN_DIR ...]``: the loss curves and ``w_loop`` over the steps of a run.
 
-One PNG (``RUN_DIR/training.png`` unless ``--out``), one panel per stage of the story, from
-the top:
+Several run folders are drawn as one run in the order given, each continuing the steps of the
+one before and the boundaries marked: the stages of ``scripts/pretrain.py`` (``plot_training.py
+runs/pretrain_synthetic/{stage1,stage2,continuation} --out curves.png``).
+
+One PNG (``RUN_DIR/training.png``, for several runs ``training.png`` beside them, unless
+``--out``), one panel per stage of the story, from the top:
 
 - the total loss and its weighted terms (``flow_weight·L_flow``, ``pose_weight·L_pose``,
   ``w_loop·L_loop``) on a log axis, each step faint and a moving **median** over ``--smooth``
@@ -26,7 +30,7 @@ import numpy as np
 from autoloop.train.metrics import read_jsonl, read_metrics
 from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["plot_run", "panels_of", "schedule_series", "moving_median", "build_parser", "cli"]
+__all__ = ["plot_run", "join_runs", "panels_of", "schedule_series", "moving_median", "build_parser", "cli"]
 
 _PANEL_HEIGHTS = {"losses": 2.0, "loop": 1.0, "schedule": 1.2, "validation": 1.4}
 
@@ -64,32 +68,57 @@ def panels_of(records: list[dict], validations: list[dict]) -> list[str]:
     return panels
 
 
-def plot_run(run_dir: str | Path, out: str | Path | None = None, smooth: int = 20) -> Path:
-    """Write the training figure of ``run_dir``; returns its path."""
+def join_runs(run_dirs) -> tuple[list[dict], list[dict], list[tuple[int, str]]]:
+    """The records and validations of runs drawn one after the other, and where each starts.
+
+    Run ``k``'s steps are shifted by the steps of the runs before it (its last recorded step
+    plus one each), its validations with them; each run's ``best`` marker is dropped when there
+    are several (it names a step of that run alone). Returns ``(records, validations,
+    [(first step, run name), ...])``.
+    """
+    records, validations, starts, offset = [], [], [], 0
+    for run_dir in map(Path, run_dirs):
+        own = read_metrics(run_dir)
+        if not own:
+            raise ValueError(f"{run_dir / 'metrics.jsonl'}: no step recorded yet")
+        starts.append((offset, run_dir.name))
+        records += [dict(r, step=r["step"] + offset) for r in own]
+        validations += [dict(v, step=v["step"] + offset, **({} if len(run_dirs) == 1 else {"best": None}))
+                        for v in _read_validations(run_dir)]
+        offset += own[-1]["step"] + 1
+    return records, validations, starts
+
+
+def plot_run(run_dir, out: str | Path | None = None, smooth: int = 20) -> Path:
+    """Write the training figure of ``run_dir`` (a folder, or several drawn as one); returns its path."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    run_dir = Path(run_dir)
-    records = read_metrics(run_dir)
-    if not records:
-        raise ValueError(f"{run_dir / 'metrics.jsonl'}: no step recorded yet")
-    validations = _read_validations(run_dir)
+    run_dirs = [Path(run_dir)] if isinstance(run_dir, (str, Path)) else [Path(d) for d in run_dir]
+    records, validations, starts = join_runs(run_dirs)
     panels = panels_of(records, validations)
     heights = [_PANEL_HEIGHTS[p] for p in panels]
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 1.6 + 2.6 * sum(heights)), sharex=True,
                              gridspec_kw={"height_ratios": heights}, squeeze=False)
     axis_of = dict(zip(panels, axes[:, 0]))
-    _plot_losses(axis_of["losses"], records, _loss_weights(run_dir), smooth, run_dir.name)
+    _plot_losses(axis_of["losses"], records, _loss_weights(run_dirs[0]), smooth,
+                 " + ".join(name for _, name in starts))
     if "loop" in axis_of:
         _plot_loop(axis_of["loop"], records, smooth)
     _plot_schedule(axis_of["schedule"], records)
     if "validation" in axis_of:
         _plot_validations(axis_of["validation"], validations)
+    for first, name in starts[1:]:  # where each later run begins
+        for axis in axes[:, 0]:
+            axis.axvline(first, color="tab:gray", linestyle="-.", linewidth=0.9)
+        axes[0, 0].annotate(name, (first, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
+                            textcoords="offset points", fontsize=8, color="tab:gray")
     axes[-1, 0].set_xlabel("step")
     fig.tight_layout()
-    out = Path(out) if out is not None else run_dir / "training.png"
+    default = run_dirs[0] / "training.png" if len(run_dirs) == 1 else run_dirs[0].parent / "training.png"
+    out = Path(out) if out is not None else default
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -192,8 +221,10 @@ def _plot_validations(axis, validations: list[dict]) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = make_parser(__doc__)
-    p.add_argument("run_dir", type=Path, help="run folder holding metrics.jsonl")
-    p.add_argument("--out", type=Path, default=None, help="PNG path (default RUN_DIR/training.png)")
+    p.add_argument("run_dir", type=Path, nargs="+",
+                   help="run folder holding metrics.jsonl (several: drawn as one run, in this order)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="PNG path (default RUN_DIR/training.png; for several runs training.png beside them)")
     p.add_argument("--smooth", type=int, default=20, help="moving-median window in steps (default 20)")
     return p
 

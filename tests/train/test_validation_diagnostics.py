@@ -133,6 +133,31 @@ def test_plot_training_draws_the_validation(tmp_path):
     assert path.is_file() and path.stat().st_size > 10_000
 
 
+def test_plot_training_joins_stages_one_after_the_other(tmp_path):
+    """Several runs (pretrain.py's stages) are one time axis: each continues the steps of the one
+    before, its validations with it; a run's own best step is not carried onto the joined axis."""
+    from autoloop.apps.plot_training import cli, join_runs
+
+    def write_run(name, steps, validated):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "metrics.jsonl").write_text("".join(json.dumps(
+            {"step": s, "loss": 3.0, "flow": 2.0, "pose": 0.1, "loop": 0.0, "w_loop": 0.0, "lr": 1e-4,
+             "skipped": 0, "loop_clips": 0}) + "\n" for s in range(steps)))
+        (run / "validation.jsonl").write_text("".join(json.dumps(
+            {"step": s, "ate_mean": 0.5, "ate": {"a": 0.5}, "best": {"step": s}}) + "\n" for s in validated))
+        return run
+
+    runs = [write_run("stage1", 10, [5, 10]), write_run("stage2", 4, [4])]
+    records, validations, starts = join_runs(runs)
+    assert [r["step"] for r in records] == list(range(14))
+    assert [v["step"] for v in validations] == [5, 10, 14] and all(v["best"] is None for v in validations)
+    assert starts == [(0, "stage1"), (10, "stage2")]
+    assert join_runs(runs[:1])[1][0]["best"] == {"step": 5}  # one run: its best stays
+    assert cli([str(r) for r in runs]) == 0
+    assert (tmp_path / "training.png").stat().st_size > 10_000
+
+
 def test_training_curves_use_a_moving_median_that_ignores_one_spike():
     """One spiking step leaves the bold curve at the baseline (a mean would jump by spike / window)."""
     from autoloop.apps.plot_training import moving_median
