@@ -46,8 +46,8 @@ class Stage:
     overrides: tuple[str, ...] = ()
     #: None: random weights (``--from-scratch``); else the stage whose model it starts from
     starts_from: Optional[str] = None
-    #: in-run validation every this many steps (and after the last), about every 20-25 min on
-    #: a 2-core CPU: a validation costs about 5 min there (200 frames of VO)
+    #: in-run validation every this many steps (and after the last), about every 25 min of
+    #: stage 1 on a 2-core CPU: a validation (2 scenes of 100 frames of VO) costs 2-3 min there
     validate_every: int = 500
 
 
