@@ -6,8 +6,12 @@ The trainer does not know how to validate (that is the evaluation floor's job,
 
 * keeps the global random state untouched around the call (the VO draws from its own seeded
   generators, but a validation must not shift the training stream by one number);
-* appends the record to ``RUN_DIR/validation.jsonl`` (lines of steps at or after a resumed
-  step are dropped first, as in ``metrics.jsonl``) and writes TensorBoard ``val/*`` scalars;
+* appends the record to ``RUN_DIR/validation.jsonl`` and writes TensorBoard ``val/*`` scalars.
+  On resume at step S the lines of steps after S are dropped first (written by the stopped run
+  after its last checkpoint). The line of step S itself is kept: a record's step counts the
+  steps taken, and the validation after step S ran before checkpoint S was written, so it
+  belongs to the resumed weights, which are not validated again (``metrics.jsonl`` counts from
+  0, hence its ``>= S``);
 * keeps ``RUN_DIR/best.pth`` (a plain DPVO state dict, like ``model.pth``) and
   ``best.json`` for the lowest score so far: the mean relative ATE when every sequence has
   one, else the mean ATE.
@@ -60,7 +64,7 @@ class ValidationLog:
         self.path = self.run_dir / "validation.jsonl"
         if self.validator is not None and self.path.exists():
             kept = [line for line in self.path.read_text().splitlines()
-                    if _step_of(line) is not None and _step_of(line) < start_step]
+                    if _step_of(line) is not None and _step_of(line) <= start_step]
             atomic_write_text(self.path, "".join(line + "\n" for line in kept))
 
     def due(self, step: int) -> bool:

@@ -102,6 +102,11 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
     assert [r["val_ate_mean"] for r in steps] == [None, records[0]["ate_mean"], records[1]["ate_mean"]]
     best = min(records, key=lambda r: r["score"])
     assert summary["best_validation"]["step"] == best["step"]
+    # resuming the finished run (as pretrain.py does with a stage already done) keeps the
+    # validation of its last step: it was made before the step-3 checkpoint was written
+    main(cfg, resume=True, validator=Validator(cfg.validation, cfg.out, cfg.data_roots, "cpu"))
+    kept = [json.loads(line) for line in (cfg.out / "validation.jsonl").read_text().splitlines()]
+    assert kept == records
     state = torch.load(cfg.out / "best.pth", map_location="cpu", weights_only=True)
     load_state_dict_checked(AutoLoopNet(), state, strict=True, source="best.pth")
     saved = torch.load(cfg.out / "validation" / f"step_{best['step']:07d}" / "model.pth", weights_only=True)
@@ -114,6 +119,19 @@ def test_validation_in_the_run_logs_a_finite_ate_and_keeps_best_pth(tiny_cfg, he
     strip = lambda r: {k: v for k, v in r.items() if k not in ("step_time", "val_ate_mean",  # noqa: E731
                                                                  "val_ate_relative_mean")}
     assert [strip(r) for r in steps] == [strip(r) for r in again]
+
+
+def test_a_resume_drops_only_the_validations_after_its_checkpoint(tmp_path):
+    """Resumed at step 4, a run keeps the validations of steps 2 and 4 (the latter ran before
+    checkpoint 4 was written) and drops the one of step 6, made after it by the stopped run."""
+    from autoloop.train.validation_log import ValidationLog
+
+    lines = [json.dumps({"step": step, "ate_mean": 0.1 * step}) for step in (2, 4, 6)]
+    (tmp_path / "validation.jsonl").write_text("\n".join(lines) + "\n")
+    log = ValidationLog(tmp_path, every=2, total_steps=8, validator=lambda step, weights: {},
+                        start_step=4)
+    assert (tmp_path / "validation.jsonl").read_text().splitlines() == lines[:2]
+    assert not log.due(5) and log.due(6)
 
 
 def test_plot_training_draws_the_validation(tmp_path):
