@@ -83,6 +83,10 @@ def test_time_limit_stops_and_the_same_command_continues_exactly(uninterrupted, 
         reference = [[json.loads(line)[k] for k in ("step", "loss")]
                      for line in (_run_dir(straight) / stage / "metrics.jsonl").read_text().splitlines()]
         assert records == reference and len(records) == 2, stage
+    for stage in RECIPE:  # re-entering a finished stage keeps the validation of its last step
+        validations = [json.loads(line)["step"] for line in
+                       (tmp_path / "stopped" / stage.name / "validation.jsonl").read_text().splitlines()]
+        assert validations == [2], stage.name
 
 
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
