@@ -64,7 +64,7 @@ class ValidationLog:
         self.path = self.run_dir / "validation.jsonl"
         if self.validator is not None and self.path.exists():
             kept = [line for line in self.path.read_text().splitlines()
-                    if _step_of(line) is not None and _step_of(line) <= start_step]
+                    if (step := _step_of(line)) is not None and step <= start_step]
             atomic_write_text(self.path, "".join(line + "\n" for line in kept))
 
     def due(self, step: int) -> bool:
