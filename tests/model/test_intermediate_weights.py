@@ -13,8 +13,8 @@ from autoloop.model.checkpoint import load_model
 FOLDER = REPO_ROOT / "weights" / "intermediate"
 
 
-def test_stage2_weights_match_their_readme_and_load_strictly():
-    path = FOLDER / "pretrain_stage2.pth"
+def test_continuation_weights_match_their_readme_and_load_strictly():
+    path = FOLDER / "pretrain_continuation.pth"
     recorded = re.search(r"sha256: `([0-9a-f]{64})`", (FOLDER / "README.md").read_text()).group(1)
     assert hashlib.sha256(path.read_bytes()).hexdigest() == recorded
     model = load_model(path, strict=True)
