@@ -130,8 +130,8 @@ def goal_table(rows: list[GoalRow]) -> str:
         lines.append(f"| {r.name} | {r.ate:.3f} | {mark(f'{100 * r.ate / r.extent:.1f} %', r.meets_extent)} | "
                      f"{mark(f'{r.ate / r.constant_velocity:.2f}×', r.meets_constant_velocity)} | "
                      f"{mark(f'{r.ate / r.random:.2f}×', r.meets_random)} | {'met' if r.met else 'missed'} |")
-    met = sum(r.met for r in rows)
-    first = rows[0] if rows else GoalRow("", None, 1.0, 1.0, 1.0)
-    lines.append(f"\n{met} of {len(rows)} scenes meet the goal (ATE ≤ {100 * first.extent_fraction:g} % of extent, "
-                 f"≤ {first.ratio:g}× constant velocity, ≤ {first.ratio:g}× random weights).")
+    if rows:  # every row carries the same bounds (learning_goal's arguments)
+        fraction, ratio = rows[0].extent_fraction, rows[0].ratio
+        lines.append(f"\n{sum(r.met for r in rows)} of {len(rows)} scenes meet the goal (ATE ≤ {100 * fraction:g} % "
+                     f"of extent, ≤ {ratio:g}× constant velocity, ≤ {ratio:g}× random weights).")
     return "\n".join(lines)
