@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import statistics
 from pathlib import Path
 from typing import Optional
 
@@ -82,13 +81,12 @@ def read_medians(path: str | Path) -> dict[str, SceneMedian]:
     medians = {}
     for index, sequence in enumerate(run["sequences"]):
         try:
-            name, trials = sequence["name"], sequence["trials"]
-            ok = [t["ate"] for t in trials if t["status"] == "ok" and t["ate"] is not None]
+            # median_ate is SequenceResult.median_ate as eval.py wrote it (None when a trial failed)
+            name, trials, median = sequence["name"], sequence["trials"], sequence["median_ate"]
             extents = [t["ate_stats"]["extent"] for t in trials if t["ate_stats"].get("extent") is not None]
         except (KeyError, TypeError) as error:
             raise GoalResultsError(f"{path}: sequences[{index}]: missing or malformed {error}") from None
-        complete = bool(trials) and len(ok) == len(trials)
-        medians[name] = SceneMedian(ate=float(statistics.median(ok)) if complete else None,
+        medians[name] = SceneMedian(ate=None if median is None else float(median),
                                     extent=float(extents[0]) if extents else None, trials=len(trials))
     return medians
 
