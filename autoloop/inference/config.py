@@ -65,6 +65,9 @@ class VOConfig:
     init_iterations: int = 12
     #: update rounds run by finish() (upstream: 12)
     final_iterations: int = 12
+    #: update rounds after each new keyframe once initialised (upstream: 1); each round lets
+    #: the network correct its flow again from the poses and depths the last BA left
+    iterations_per_frame: int = 1
     #: before initialisation a frame is skipped when the median flow correction of a probe
     #: update is below this (1/4-resolution pixels; upstream: 2.0)
     motion_probe_thresh: float = 2.0
@@ -82,7 +85,8 @@ class VOConfig:
 
     def __post_init__(self):
         positive = ("buffer_size", "patches_per_frame", "removal_window", "optimization_window",
-                    "patch_lifetime", "keyframe_index", "init_frames", "feature_memory")
+                    "patch_lifetime", "keyframe_index", "init_frames", "feature_memory",
+                    "iterations_per_frame")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"VOConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -11,9 +11,9 @@ Per ``track(timestamp, image)`` (the order of upstream ``DPVO.__call__``):
    patches moves them by a median below ``motion_probe_thresh``;
 4. add the frame as keyframe ``n - 1`` with its forward and backward edges
    (:mod:`autoloop.inference.graph`);
-5. at ``init_frames`` keyframes run ``init_iterations`` update rounds; afterwards one round
-   per frame, then the keyframe test on ``k = n - keyframe_index`` and the removal of edges
-   beyond the removal window.
+5. at ``init_frames`` keyframes run ``init_iterations`` update rounds; afterwards
+   ``iterations_per_frame`` rounds per frame (upstream: one), then the keyframe test on
+   ``k = n - keyframe_index`` and the removal of edges beyond the removal window.
 
 An update round reprojects every edge, looks up the correlation, runs the update operator
 and two iterations of the inference BA (``autoloop.ops.ba``: pose damping 1, depth damping
@@ -216,7 +216,8 @@ class VisualOdometry:
             for _ in range(cfg.init_iterations):
                 self._update()
         elif self.is_initialized:
-            self._update()
+            for _ in range(cfg.iterations_per_frame):
+                self._update()
             self._keyframe()
 
     def _image_tensor(self, image) -> torch.Tensor:

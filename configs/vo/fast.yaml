@@ -16,6 +16,7 @@ precision: auto            # auto | fp32 | bf16 | fp16 (auto: fp16 on CUDA; bf16
 init_frames: 8             # keyframes before the first optimisation
 init_iterations: 12        # update rounds at initialisation
 final_iterations: 12       # update rounds in finish()
+iterations_per_frame: 1    # update rounds per new keyframe after initialisation (upstream: 1)
 motion_probe_thresh: 2.0   # before init, skip frames whose probe median flow correction < 2 px (1/4 res)
 feature_memory: 36         # frames in the feature ring buffers
 ba_iterations: 2           # Gauss-Newton iterations per BA call

@@ -128,3 +128,34 @@ def test_noisy_oracle_degrades_gracefully(loop_sequence):
     assert all(np.isfinite(list(ratios.values())))
     assert ratios[1.0] < 0.02 and ratios[4.0] < 0.06, ratios
     assert ratios[4.0] > ratios[0.0], ratios  # noise costs accuracy, but not the track
+
+
+class CountingOracle(OracleUpdate):
+    """The oracle, counting its calls so far (a motion probe is a call too)."""
+
+    calls = 0
+
+    def __call__(self, inputs):
+        self.calls += 1
+        return super().__call__(inputs)
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_iterations_per_frame_runs_that_many_rounds_per_keyframe(loop_sequence, rounds):
+    seq, depths = loop_sequence
+    frames, cfg = 60, config("patches_per_frame=16", f"iterations_per_frame={rounds}")
+    oracle = CountingOracle(depths=depths[:frames], camera_to_world=seq.camera_to_world[:frames],
+                            intrinsics=seq.intrinsics)
+    vo = VisualOdometry(None, cfg, intrinsics=seq.intrinsics, update=oracle, seed=1234)
+    per_frame = []
+    for i in range(frames):
+        before = oracle.calls
+        vo.track(float(i), seq.load_image(i))
+        if vo.is_initialized:
+            per_frame.append(oracle.calls - before)
+    # the frame that completes initialisation runs its motion probe and init_iterations;
+    # every later frame is added (no probe after initialisation) and runs exactly `rounds`
+    assert per_frame[0] == 1 + cfg.init_iterations
+    assert len(per_frame) > 40 and set(per_frame[1:]) == {rounds}, per_frame
+    with pytest.raises(ValueError, match="iterations_per_frame"):
+        VOConfig(iterations_per_frame=0)
