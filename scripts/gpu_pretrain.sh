@@ -8,7 +8,10 @@
 # WEIGHTS is the model to continue (a path inside the repository, so that the call carries it:
 # the newest stage-2 model, README "Pretraining from scratch"); MINUTES the training time. With
 # WEIGHTS it continues README's stage 2 (configs/pretrain_synthetic_stage2.yaml at lr $LR,
-# default 5e-5). With `scratch` it runs the whole recipe in the time: stage 1
+# default 5e-5). PATCHES sets the patches per frame of the training clips (model.patches_per_image;
+# default empty: each config's own 12); raising it toward the VO's 48 was the lever that moved the
+# held-out ATE last on the CPU (README, pretraining), so `PATCHES=48` with the newest weights is
+# the first run to try. With `scratch` it runs the whole recipe in the time: stage 1
 # (configs/pretrain_synthetic.yaml, --from-scratch, DPVO's structure-only warm-up over the
 # recipe's share of its steps, 200 of 3000, at most 200) for STAGE1_SHARE of it (default 0.5),
 # then stage 2 from stage 1's model at the stage-2 config's own lr (LR overrides it). Stages:
@@ -59,6 +62,11 @@ if ! awk "BEGIN { exit !($MINUTES > 0) }" 2> /dev/null; then
     echo "gpu_pretrain: MINUTES must be a positive number, got '$MINUTES'" >&2
     exit 2
 fi
+PATCHES="${PATCHES:-}"
+if [ -n "$PATCHES" ] && ! [[ "$PATCHES" =~ ^[1-9][0-9]*$ ]]; then
+    echo "gpu_pretrain: PATCHES must be a positive whole number (patches per frame), got '$PATCHES'" >&2
+    exit 2
+fi
 if ! awk "BEGIN { exit !($STAGE1_SHARE > 0 && $STAGE1_SHARE < 1) }" 2> /dev/null; then
     echo "gpu_pretrain: STAGE1_SHARE must be a number strictly between 0 and 1, got '$STAGE1_SHARE'" >&2
     exit 2
@@ -77,7 +85,9 @@ else
     TRAIN_SCENES=20 TRAIN_FRAMES=300 HELDOUT_SCENES=4 HELDOUT_FRAMES=200 TRIALS=${TRIALS:-5} DEVICE=cuda
     PROBE_STEPS=12 SIZE=() EVAL_SIZE=()
 fi
-export WEIGHTS MINUTES LR STAGE1_SHARE STAGE1_CONFIG CONFIG TRAIN_SCENES TRAIN_FRAMES HELDOUT_SCENES HELDOUT_FRAMES TRIALS DEVICE PROBE_STEPS
+# after the dry sizes, so that PATCHES wins over them too
+if [ -n "$PATCHES" ]; then SIZE+=(--set "model.patches_per_image=$PATCHES"); fi
+export WEIGHTS MINUTES LR PATCHES STAGE1_SHARE STAGE1_CONFIG CONFIG TRAIN_SCENES TRAIN_FRAMES HELDOUT_SCENES HELDOUT_FRAMES TRIALS DEVICE PROBE_STEPS
 export SIZE_ARGS="${SIZE[*]:-}" EVAL_ARGS="${EVAL_SIZE[*]:-}"
 
 data() {  # the README's recipe: training seed 100, held-out seed 5000
@@ -201,6 +211,9 @@ stage baseline 0 300 baseline
     else
         echo "From \`$(basename "$WEIGHTS")\`, $CONFIG at lr $LR, $MINUTES min asked."
     fi
+    echo
+    if [ -n "$PATCHES" ]; then echo "Patches per frame in training: $PATCHES."
+    else echo "Patches per frame in training: each config's own."; fi
     echo
     stages_markdown
     "$PY" - "$WORK" <<'PYEOF'

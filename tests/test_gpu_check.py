@@ -22,8 +22,9 @@ GPU_STAGES = {"build", "pytest-cuda", "pytest-train", "vo-precision", "finetune-
 PRETRAIN_STAGES = ["deps", "data", "build", "probe", "train", "heldout", "baseline"]
 
 
-def _run(script: str, *args, tmp_path: Path, timeout: int = 300) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHON=sys.executable, OMP_NUM_THREADS="1", AUTOLOOP_GPU_WORK=str(tmp_path / "work"))
+def _run(script: str, *args, tmp_path: Path, timeout: int = 300, **env_vars: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHON=sys.executable, OMP_NUM_THREADS="1", AUTOLOOP_GPU_WORK=str(tmp_path / "work"),
+               **env_vars)
     return subprocess.run(["bash", str(REPO / "scripts" / script), *map(str, args)], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
@@ -70,7 +71,8 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     """The GPU pretraining call, tiny and on the CPU: it generates both scene sets, probes the
     step time, trains from the given weights (or stage 1 from random weights, then stage 2 from
     stage 1's model), scores the result and the baseline on the held-out scenes, and leaves the
-    trained weights (loadable with strict keys) in OUT_DIR."""
+    trained weights (loadable with strict keys) in OUT_DIR. From weights it also takes PATCHES,
+    the training clips' patches per frame, over the dry run's own 4."""
     from autoloop.model.checkpoint import load_model
     from autoloop.model.network import AutoLoopNet
 
@@ -79,7 +81,9 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     weights = tmp_path / "start.pth"
     torch.save(reference.state_dict(), weights)
     out = tmp_path / "out"
-    result = _run("gpu_pretrain.sh", "--dry", out, weights if start == "weights" else "scratch", 1, tmp_path=tmp_path)
+    patches = {"PATCHES": "6"} if start == "weights" else {}
+    result = _run("gpu_pretrain.sh", "--dry", out, weights if start == "weights" else "scratch", 1, tmp_path=tmp_path,
+                  **patches)
     assert result.returncode == 0, result.stdout + result.stderr
     rows = _stages(out)
     assert [r[0] for r in rows] == PRETRAIN_STAGES
@@ -98,6 +102,9 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     assert len(metrics["run"]) == 2 and all(r["pose"] > 0 for r in metrics["run"])
     report = (out / "report.md").read_text()
     assert "Probe, stage2: median" in report and "| room_loop_000 |" in report
+    assert configs["run"]["model"]["patches_per_image"] == (6 if start == "weights" else 4)
+    patches_line = "6" if start == "weights" else "each config's own"
+    assert f"Patches per frame in training: {patches_line}." in report
     if start == "scratch":
         # stage 1 from random weights with one structure-only step, stage 2 from stage 1's model
         assert "Probe, stage1: median" in report and "Run, stage 1: 2 steps" in report
@@ -115,6 +122,8 @@ def test_pretrain_refuses_missing_weights_and_bad_minutes(tmp_path):
     weights.write_bytes(b"")
     bad = _run("gpu_pretrain.sh", tmp_path / "out", weights, "soon", tmp_path=tmp_path, timeout=30)
     assert bad.returncode == 2 and "MINUTES must be a positive number" in bad.stderr
+    patches = _run("gpu_pretrain.sh", tmp_path / "out", weights, 5, tmp_path=tmp_path, timeout=30, PATCHES="4.5")
+    assert patches.returncode == 2 and "PATCHES must be a positive whole number" in patches.stderr
     env = dict(os.environ, STAGE1_SHARE="1")
     share = subprocess.run(["bash", str(REPO / "scripts" / "gpu_pretrain.sh"), str(tmp_path / "out"), "scratch", "5"],
                            cwd=REPO, env=env, capture_output=True, text=True, timeout=30)
