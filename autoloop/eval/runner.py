@@ -95,11 +95,12 @@ def _frame_indices(seq, stride: int, max_frames: int | None) -> list[int]:
     return indices[:max_frames] if max_frames else indices
 
 
-def _build_oracle(seq, indices: list[int], max_diff: float):
-    """The ground-truth update for the frames ``indices`` (track-call order)."""
+def _build_oracle(seq, indices: list[int], max_diff: float, image_scale: float):
+    """The ground-truth update for the frames ``indices`` (track-call order) of a VO that resizes
+    them by ``image_scale``."""
     from autoloop.inference.sequence_oracle import oracle_for_sequence
 
-    return oracle_for_sequence(seq, indices, max_diff)
+    return oracle_for_sequence(seq, indices, max_diff, image_scale)
 
 
 def _run_baseline(config: EvalConfig, vo_cfg, seq, indices, max_diff: float, traj_path: Path):
@@ -214,7 +215,8 @@ def compute_precision(config: EvalConfig, vo_cfg) -> str:
     return str(resolve_precision(vo_cfg.precision, config.device)).replace("torch.", "")
 
 
-def _prepare_sequence(config: EvalConfig, ds, ds_config, name: str, seq_result: SequenceResult, out: Path):
+def _prepare_sequence(config: EvalConfig, ds, ds_config, vo_cfg, name: str, seq_result: SequenceResult,
+                      out: Path):
     """``(sequence, frame indices, ground-truth file, oracle or None)``; raises what makes it unscorable."""
     from autoloop.data.trajectory_io import write_tum
 
@@ -226,7 +228,8 @@ def _prepare_sequence(config: EvalConfig, ds, ds_config, name: str, seq_result: 
     gt_rows = gt_pose.data.detach().cpu().double().numpy()
     gt_path = write_tum(out / sequence_folder_name(name) / "groundtruth.tum", gt_rows, gt_stamps)
     seq_result.groundtruth = str(gt_path.relative_to(out))
-    oracle = _build_oracle(seq, indices, float(ds_config.association_max_diff)) if config.oracle else None
+    oracle = (_build_oracle(seq, indices, float(ds_config.association_max_diff), vo_cfg.image_scale)
+              if config.oracle else None)
     return seq, indices, gt_path, oracle
 
 
@@ -319,7 +322,7 @@ def _evaluate_sequence(config: EvalConfig, ds, ds_config, name: str, net, vo_cfg
     seq_result = SequenceResult(name=name, column=paper_column(config.dataset, name))
     max_diff = float(ds_config.association_max_diff)
     try:
-        prepared = _prepare_sequence(config, ds, ds_config, name, seq_result, out)
+        prepared = _prepare_sequence(config, ds, ds_config, vo_cfg, name, seq_result, out)
     except Exception as err:  # noqa: BLE001 - a broken sequence must not stop the others
         seq_result.status, seq_result.reason = "failed", f"{type(err).__name__}: {err}"
         _log(f"[{name}] failed before VO: {seq_result.reason}")

@@ -82,6 +82,12 @@ class VOConfig:
     ba_ep: float = 1.0
     #: BA drops edges whose residual norm is this large or larger (upstream: 128)
     ba_max_residual: float = 128.0
+    #: frames are resized by this factor (bilinear) before everything else, the intrinsics
+    #: with them (pixel centres kept: c' = s (c + 1/2) - 1/2), so every pixel threshold above
+    #: is in pixels of the resized frames; the trajectory is metric either way. A network whose
+    #: 1/4-resolution grid is coarse for small frames tracks them better upsampled (README:
+    #: the generated 160x120 scenes run at 2); the resized size must be a multiple of 4
+    image_scale: float = 1.0
 
     def __post_init__(self):
         positive = ("buffer_size", "patches_per_frame", "removal_window", "optimization_window",
@@ -113,6 +119,8 @@ class VOConfig:
                              f"({self.init_frames})")
         if self.buffer_size <= self.init_frames:
             raise ValueError(f"VOConfig.buffer_size ({self.buffer_size}) must exceed init_frames")
+        if not self.image_scale > 0.0:
+            raise ValueError(f"VOConfig.image_scale must be > 0, got {self.image_scale}")
         if not 0.0 <= self.keyframe_flow_beta <= 1.0:
             raise ValueError(f"VOConfig.keyframe_flow_beta must be in [0, 1], got {self.keyframe_flow_beta}")
 

@@ -21,6 +21,7 @@ from autoloop.data.synthetic.truth import INTRINSICS_FILE, POSES_FILE, read_stem
 from autoloop.data.synthetic.writer import META_FILE, renderer_truth_from_metadata
 from autoloop.data.trajectory_io import DatasetError
 from autoloop.geometry import SE3
+from autoloop.inference.frames import scaled_intrinsics
 from autoloop.inference.oracle import OracleUpdate
 
 __all__ = ["OracleTruth", "TrueCameraOracle", "nearest_rows", "oracle_truth", "oracle_for_sequence"]
@@ -95,18 +96,26 @@ class TrueCameraOracle(OracleUpdate):
     would stay invisible (the oracle would agree with it). Here every patch pixel is back-projected
     and reprojected with the renderer's intrinsics (``/ 4`` at the 1/4 feature resolution, DPVO's
     convention): the targets are where the pixel truly moves in the images, and a VO running with
-    a wrong calibration cannot explain them.
+    a wrong calibration cannot explain them. ``image_scale``: the VO's ``VOConfig.image_scale``,
+    the resize between the renderer's frames and the VO's pixels.
     """
 
+    def __init__(self, *args, image_scale: float = 1.0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.image_scale = float(image_scale)
+
     def true_targets(self, inputs):
-        quarter = (self.intrinsics / 4.0).to(device=inputs.intrinsics.device, dtype=inputs.intrinsics.dtype)
+        camera = torch.as_tensor(scaled_intrinsics(self.intrinsics.tolist(), self.image_scale))
+        quarter = (camera / 4.0).to(device=inputs.intrinsics.device, dtype=inputs.intrinsics.dtype)
         return super().true_targets(inputs._replace(intrinsics=quarter))
 
 
-def oracle_for_sequence(seq, indices: list[int], max_diff: float):
-    """The oracle update (:class:`TrueCameraOracle`) for the frames ``indices`` of ``seq``."""
+def oracle_for_sequence(seq, indices: list[int], max_diff: float, image_scale: float = 1.0):
+    """The oracle update (:class:`TrueCameraOracle`) for the frames ``indices`` of ``seq``, tracked
+    by a VO that resizes them by ``image_scale``."""
     truth = oracle_truth(seq, indices, max_diff)
     print(f"[{seq.name}] oracle truth: {truth.source}", flush=True)
     return TrueCameraOracle(depths=torch.from_numpy(truth.depths),
-                      camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),
-                      intrinsics=torch.as_tensor(truth.intrinsics, dtype=torch.float32))
+                            camera_to_world=SE3(torch.from_numpy(truth.camera_to_world).float()),
+                            intrinsics=torch.as_tensor(truth.intrinsics, dtype=torch.float32),
+                            image_scale=image_scale)

@@ -2,6 +2,7 @@
 
 Per ``track(timestamp, image)`` (the order of upstream ``DPVO.__call__``):
 
+0. resize the frame by ``image_scale`` (the intrinsics were resized with it);
 1. encode the frame, draw M patch centres (x for every patch, then y) and M initial inverse
    depths from the run's generator (also for frames the motion probe then skips); after
    initialisation the depths become the median of the last 3 keyframes' patch depths;
@@ -30,6 +31,7 @@ import torch
 from autoloop.geometry import SE3
 from autoloop.inference.config import VOConfig, resolve_precision
 from autoloop.inference.features import FeatureMemory
+from autoloop.inference.frames import resize_frame, scaled_intrinsics
 from autoloop.inference.graph import PatchGraph, backward_edges, forward_edges, shift_after_removal
 from autoloop.inference.motion import predict_pose
 from autoloop.inference.projection import flow_magnitude, reproject
@@ -101,7 +103,8 @@ class VisualOdometry:
         if intrinsics is None or len(intrinsics) != 4:
             raise ValueError(f"VisualOdometry: intrinsics must be (fx, fy, cx, cy), got {intrinsics!r}")
         self.device = torch.device(device)
-        self.intrinsics = torch.as_tensor([float(v) for v in intrinsics], dtype=torch.float32, device=self.device)
+        self.intrinsics = torch.as_tensor(scaled_intrinsics(intrinsics, self.cfg.image_scale), dtype=torch.float32,
+                                          device=self.device)
         self.net = net.to(self.device).eval() if net is not None else None
         self.update_fn = update if update is not None else (NetworkUpdate(net.update) if net is not None else None)
         if self.update_fn is None:
@@ -134,7 +137,9 @@ class VisualOdometry:
         H, W = hw
         if H % 4 or W % 4 or H < 16 or W < 16:
             raise ValueError(f"VisualOdometry: image size {H}x{W} must be a multiple of 4 in both dimensions and "
-                             "at least 16x16 (crop it, as scripts/run_vo.py does)")
+                             "at least 16x16 (crop it, as scripts/run_vo.py does"
+                             + (f", or pick an image_scale that keeps it so; now {self.cfg.image_scale})"
+                                if self.cfg.image_scale != 1.0 else ")"))
         self.image_hw = (H, W)
         cfg = self.cfg
         hidden = torch.float32 if self.dtype == torch.float32 else self.dtype
@@ -231,7 +236,7 @@ class VisualOdometry:
         elif image.shape[0] != 3:
             raise ValueError(f"VisualOdometry.track: frame {self.counter}: expected 3 colour channels, "
                              f"got shape {tuple(image.shape)}")
-        return image
+        return resize_frame(image, self.cfg.image_scale)
 
     def _patch_grid(self, centroids: torch.Tensor) -> torch.Tensor:
         """(M, 2) integer centres -> (M, 3, P, P) patches (x, y, 1) on the 1/4-res grid."""

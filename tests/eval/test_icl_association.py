@@ -27,6 +27,12 @@ def test_dpvo_association_dates_estimate_2j_as_frame_2j_plus_1():
     np.testing.assert_allclose(shifted * 30.0, np.arange(1, 21, 2))  # estimate j (frame 2j) -> frame 2j + 1
 
 
+#: the synthetic VO config at the frames' own 160x120 (no 2x resize), the VO these margins were
+#: set on; at 2x the oracle's error falls to the size of the dating floor on this slow scene
+#: (3.9e-4 m exact, 3.7e-4 under dpvo's dating), so the two associations no longer separate
+NATIVE_160 = ["image_scale=1", "keyframe_thresh=3.75", "motion_probe_thresh=0.5", "ba_max_residual=32"]
+
+
 def test_both_associations_on_a_generated_layout(icl_root, tmp_path):
     """Oracle VO at stride 2: exact gives the oracle's ATE; dpvo meets each estimate with the next
     frame's ground truth (a larger ATE) and scores at most half of the frames."""
@@ -37,8 +43,8 @@ def test_both_associations_on_a_generated_layout(icl_root, tmp_path):
     for association in ("exact", "dpvo"):
         runs[association] = main(EvalConfig(
             dataset="icl-nuim", root=icl_root, out=tmp_path / association, sequences=[name], trials=1, oracle=True,
-            vo_config="configs/vo/synthetic.yaml", dataset_overrides=[f"association={association}"], plots=False,
-            progress=False))
+            vo_config="configs/vo/synthetic.yaml", vo_overrides=NATIVE_160, dataset_overrides=[f"association={association}"],
+            plots=False, progress=False))
     exact, dpvo = (runs[a].sequences[0].trials[0] for a in ("exact", "dpvo"))
     assert exact.status == dpvo.status == "ok", (exact.reason, dpvo.reason)
     assert exact.ate < 0.01
