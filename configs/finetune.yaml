@@ -6,6 +6,7 @@
 seed: 0              # master seed: random init, clip stream, the forward's randomness, the agent
 steps: 3360          # optimiser steps (AutoLoop paper: 3,360)
 max_image_width: null  # shrink clips wider than this (px) before the forward; null = data resolution (DPVO)
+image_scale: 1.0     # then resize clips by this factor, as the VO's image_scale resizes its frames (1 = DPVO)
 accumulation: 8      # clips per step on each process; effective batch = accumulation x processes = 8 (paper:
                      #   3.36K steps at batch 8); under torchrun --nproc_per_node 8 set accumulation=1 (the same run)
 data_roots: []       # dataset roots (TartanAir layout); --data-root DIR on the command line

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["backproject", "project", "project_points", "unproject_depth", "pixel_grid"]
+__all__ = ["backproject", "project", "project_points", "unproject_depth", "pixel_grid", "resized_intrinsics"]
 
 
 def _check_last(name: str, tensor: torch.Tensor, size: int) -> None:
@@ -112,3 +112,24 @@ def unproject_depth(depth: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tens
     y = (grid[..., 1] - k[..., 3]) / k[..., 1]
     x, y, z = torch.broadcast_tensors(x, y, depth)
     return torch.stack([x * z, y * z, z], dim=-1)
+
+
+def resized_intrinsics(intrinsics, scale: float) -> torch.Tensor:
+    """``(fx, fy, cx, cy)`` of images resized by ``scale`` with pixel centres kept in place (what
+    ``F.interpolate(..., align_corners=False)`` and OpenCV's ``resize`` do): ``f' = s f`` and
+    ``c' = s (c + 1/2) - 1/2``. (DPVO's own resizing multiplies all four, which is half a pixel
+    off per unit of ``s - 1``.)
+
+    Args:
+        intrinsics: ``(..., 4)`` tensor or a sequence of four numbers.
+        scale: the resize factor.
+
+    Returns:
+        ``(..., 4)`` tensor (float64 for a sequence, else the input's dtype).
+    """
+    k = intrinsics if isinstance(intrinsics, torch.Tensor) else torch.tensor([float(v) for v in intrinsics],
+                                                                               dtype=torch.float64)
+    _check_last("intrinsics", k, 4)
+    s = float(scale)
+    return torch.cat([s * k[..., :2], s * (k[..., 2:] + 0.5) - 0.5], dim=-1)
+

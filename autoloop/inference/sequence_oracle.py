@@ -21,7 +21,7 @@ from autoloop.data.synthetic.truth import INTRINSICS_FILE, POSES_FILE, read_stem
 from autoloop.data.synthetic.writer import META_FILE, renderer_truth_from_metadata
 from autoloop.data.trajectory_io import DatasetError
 from autoloop.geometry import SE3
-from autoloop.inference.frames import scaled_intrinsics
+from autoloop.geometry.camera import resized_intrinsics
 from autoloop.inference.oracle import OracleUpdate
 
 __all__ = ["OracleTruth", "TrueCameraOracle", "nearest_rows", "oracle_truth", "oracle_for_sequence"]
@@ -105,7 +105,7 @@ class TrueCameraOracle(OracleUpdate):
         self.image_scale = float(image_scale)
 
     def true_targets(self, inputs):
-        camera = torch.as_tensor(scaled_intrinsics(self.intrinsics.tolist(), self.image_scale))
+        camera = resized_intrinsics(self.intrinsics, self.image_scale)
         quarter = (camera / 4.0).to(device=inputs.intrinsics.device, dtype=inputs.intrinsics.dtype)
         return super().true_targets(inputs._replace(intrinsics=quarter))
 

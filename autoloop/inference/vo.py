@@ -29,9 +29,10 @@ import numpy as np
 import torch
 
 from autoloop.geometry import SE3
+from autoloop.geometry.camera import resized_intrinsics
 from autoloop.inference.config import VOConfig, resolve_precision
 from autoloop.inference.features import FeatureMemory
-from autoloop.inference.frames import resize_frame, scaled_intrinsics
+from autoloop.inference.frames import resize_frame
 from autoloop.inference.graph import PatchGraph, backward_edges, forward_edges, shift_after_removal
 from autoloop.inference.motion import predict_pose
 from autoloop.inference.projection import flow_magnitude, reproject
@@ -103,8 +104,7 @@ class VisualOdometry:
         if intrinsics is None or len(intrinsics) != 4:
             raise ValueError(f"VisualOdometry: intrinsics must be (fx, fy, cx, cy), got {intrinsics!r}")
         self.device = torch.device(device)
-        self.intrinsics = torch.as_tensor(scaled_intrinsics(intrinsics, self.cfg.image_scale), dtype=torch.float32,
-                                          device=self.device)
+        self.intrinsics = resized_intrinsics(intrinsics, self.cfg.image_scale).to(torch.float32).to(self.device)
         self.net = net.to(self.device).eval() if net is not None else None
         self.update_fn = update if update is not None else (NetworkUpdate(net.update) if net is not None else None)
         if self.update_fn is None:

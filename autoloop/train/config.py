@@ -199,6 +199,10 @@ class TrainConfig:
     #: shrink clips wider than this before the forward (area-averaged images, nearest inverse
     #: depth, intrinsics scaled; aspect kept); null: train at the data's resolution (DPVO)
     max_image_width: Optional[int] = None
+    #: then resize clips by this factor as the VO's ``image_scale`` resizes its frames (bilinear,
+    #: whole grey levels, intrinsics with pixel centres kept, nearest inverse depth); 2 trains
+    #: the generated 160x120 scenes at the 320x240 that configs/vo/synthetic.yaml runs them at
+    image_scale: float = 1.0
     #: clips per optimiser step on each process (gradient accumulation); the effective batch
     #: is accumulation x number of processes, and the gradient is the mean over those clips
     accumulation: int = 1
@@ -238,6 +242,8 @@ class TrainConfig:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
         if self.max_image_width is not None and self.max_image_width < 16:
             raise ValueError(f"max_image_width must be >= 16 or null, got {self.max_image_width}")
+        if not self.image_scale > 0.0:
+            raise ValueError(f"image_scale must be > 0, got {self.image_scale}")
         if self.accumulation < 1:
             raise ValueError(f"accumulation must be >= 1, got {self.accumulation}")
 

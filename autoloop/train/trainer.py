@@ -46,7 +46,7 @@ from autoloop.train.checkpoints import capture_rng, model_state_dict, restore_rn
 from autoloop.train.config import TrainConfig
 from autoloop.train.diagnostics import DIAGNOSTIC_KEYS, TermGradients
 from autoloop.train.distributed import World, all_reduce_sum, broadcast_floats
-from autoloop.train.resize import shrink_clip
+from autoloop.train.resize import scale_clip, shrink_clip
 
 __all__ = ["Trainer", "build_model", "check_starting_weights", "derived_seed"]
 
@@ -150,7 +150,8 @@ class Trainer:
         clips = []
         for micro in range(self.cfg.accumulation):
             generator = torch.Generator().manual_seed(derived_seed(self.cfg.seed, "sample", self.clip_index(step, micro)))
-            clips.append(shrink_clip(self.training_set.sample(generator), self.cfg.max_image_width))
+            clip = shrink_clip(self.training_set.sample(generator), self.cfg.max_image_width)
+            clips.append(scale_clip(clip, self.cfg.image_scale))
             self.last_generators["sample"] = generator.get_state()
         return clips
 

@@ -17,7 +17,8 @@ from autoloop.data.synthetic import SyntheticConfig, generate
 from autoloop.data.tartanair import TartanAirSequence
 from autoloop.inference import OracleUpdate, VisualOdometry, VOConfig
 from autoloop.geometry.align import align_trajectories
-from autoloop.inference.frames import resize_frame, scaled_intrinsics
+from autoloop.geometry.camera import resized_intrinsics
+from autoloop.inference.frames import resize_frame
 
 
 @pytest.mark.parametrize("scale", [2, 3])
@@ -37,7 +38,7 @@ def test_resize_frame_identity_at_one():
 
 
 @pytest.mark.parametrize("scale", [2.0, 3.0])
-def test_scaled_intrinsics_project_where_the_resized_image_shows_the_point(scale):
+def test_resized_intrinsics_project_where_the_resized_image_shows_the_point(scale):
     intrinsics = (80.0, 78.0, 79.5, 59.5)
     point = np.array([0.31, -0.17, 2.0])  # camera frame, metres
     fx, fy, cx, cy = intrinsics
@@ -48,7 +49,7 @@ def test_scaled_intrinsics_project_where_the_resized_image_shows_the_point(scale
     resized = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
     ys2, xs2 = np.mgrid[0:resized.shape[0], 0:resized.shape[1]]
     centroid = np.array([(resized * xs2).sum(), (resized * ys2).sum()]) / resized.sum()
-    fx2, fy2, cx2, cy2 = scaled_intrinsics(intrinsics, scale)
+    fx2, fy2, cx2, cy2 = resized_intrinsics(intrinsics, scale).tolist()
     expected = np.array([fx2 * point[0] / point[2] + cx2, fy2 * point[1] / point[2] + cy2])
     np.testing.assert_allclose(centroid, expected, atol=0.02)
     # the DPVO convention (all four multiplied) would be half a pixel off per unit of scale - 1
@@ -82,7 +83,7 @@ def test_image_scale_is_the_vo_on_resized_frames(small_sequence):
     scaled = _track(seq, depths, load_config(VOConfig, None, overrides + ["image_scale=2.0"]), seq.intrinsics,
                     images)
     plain = _track(seq, depths, load_config(VOConfig, None, overrides),
-                   scaled_intrinsics(seq.intrinsics, 2.0), [resize_frame(im, 2.0) for im in images])
+                   resized_intrinsics(seq.intrinsics, 2.0).tolist(), [resize_frame(im, 2.0) for im in images])
     assert torch.equal(scaled.camera_to_world.data, plain.camera_to_world.data)
     truth = seq.camera_to_world.double().translation()
     extent = (truth - truth.mean(0)).norm(dim=-1).pow(2).mean().sqrt()

@@ -166,3 +166,37 @@ def test_shrink_clip_against_block_means(training_set):
     np.testing.assert_allclose(small.intrinsics.numpy(), clip.intrinsics.numpy() * 0.5)
     assert torch.equal(small.loop_pairs, clip.loop_pairs) and torch.equal(small.world_to_camera.data, clip.world_to_camera.data)
     assert shrink_clip(clip, None) is clip and shrink_clip(clip, w) is clip
+
+
+def test_scale_clip_is_what_the_vo_feeds_the_network(training_set):
+    """Doubling a 160x120 clip (``image_scale: 2``): images are OpenCV's bilinear 2x of each frame
+    (to one grey level: the VO's frames pass the same ``resize_frame``), inverse depths repeat
+    each sample 2x2, intrinsics keep pixel centres; loop pairs and poses untouched."""
+    import cv2
+
+    from autoloop.geometry.camera import resized_intrinsics
+    from autoloop.train.resize import scale_clip
+
+    ts, _ = training_set
+    clip = ts.sample(torch.Generator().manual_seed(4))
+    big = scale_clip(clip, 2.0)
+    n, _, h, w = clip.images.shape
+    assert big.images.shape == (n, 3, 2 * h, 2 * w) and big.images.dtype == clip.images.dtype
+    frame = clip.images[0].permute(1, 2, 0).numpy().round().astype(np.uint8)
+    reference = cv2.resize(frame, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    assert np.abs(big.images[0].permute(1, 2, 0).numpy() - reference).max() <= 1.0
+    expected_depth = clip.inverse_depth.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2)
+    assert torch.equal(big.inverse_depth, expected_depth)
+    torch.testing.assert_close(big.intrinsics, resized_intrinsics(clip.intrinsics, 2.0).to(clip.intrinsics.dtype))
+    assert torch.equal(big.loop_pairs, clip.loop_pairs) and torch.equal(big.world_to_camera.data, clip.world_to_camera.data)
+    assert scale_clip(clip, 1.0) is clip
+
+
+def test_trainer_draws_clips_at_its_image_scale(training_set):
+    ts, cfg = training_set
+    cfg = dataclasses.replace(cfg, max_image_width=None)
+    plain = Trainer(cfg, World(), ts)
+    doubled = Trainer(dataclasses.replace(cfg, image_scale=2.0), World(), ts)
+    small, big = plain.draw_clips(0)[0], doubled.draw_clips(0)[0]
+    assert big.images.shape[-2:] == (2 * small.images.shape[-2], 2 * small.images.shape[-1])
+    assert big.frame_ids == small.frame_ids  # the same clip, only resized
