@@ -11,7 +11,10 @@
 # default 5e-5). PATCHES sets the patches per frame of the training clips (model.patches_per_image;
 # default empty: each config's own 12); raising it toward the VO's 48 was the lever that moved the
 # held-out ATE last on the CPU (README, pretraining), so `PATCHES=48` with the newest weights is
-# the first run to try. With `scratch` it runs the whole recipe in the time: stage 1
+# the first run to try. IMAGE_SCALE (default empty: 1) resizes the training clips as the VO's
+# image_scale resizes its frames (TrainConfig.image_scale): configs/vo/synthetic.yaml runs the
+# 160x120 scenes at 2x (README, "Upsampled frames"), so `IMAGE_SCALE=2` trains at that resolution
+# too. With `scratch` it runs the whole recipe in the time: stage 1
 # (configs/pretrain_synthetic.yaml, --from-scratch, DPVO's structure-only warm-up over the
 # recipe's share of its steps, 200 of 3000, at most 200) for STAGE1_SHARE of it (default 0.5),
 # then stage 2 from stage 1's model at the stage-2 config's own lr (LR overrides it). Stages:
@@ -67,6 +70,11 @@ if [ -n "$PATCHES" ] && ! [[ "$PATCHES" =~ ^[1-9][0-9]*$ ]]; then
     echo "gpu_pretrain: PATCHES must be a positive whole number (patches per frame), got '$PATCHES'" >&2
     exit 2
 fi
+IMAGE_SCALE="${IMAGE_SCALE:-}"
+if [ -n "$IMAGE_SCALE" ] && ! awk "BEGIN { exit !($IMAGE_SCALE > 0) }" 2> /dev/null; then
+    echo "gpu_pretrain: IMAGE_SCALE must be a positive number (the clips' resize factor), got '$IMAGE_SCALE'" >&2
+    exit 2
+fi
 if ! awk "BEGIN { exit !($STAGE1_SHARE > 0 && $STAGE1_SHARE < 1) }" 2> /dev/null; then
     echo "gpu_pretrain: STAGE1_SHARE must be a number strictly between 0 and 1, got '$STAGE1_SHARE'" >&2
     exit 2
@@ -87,6 +95,7 @@ else
 fi
 # after the dry sizes, so that PATCHES wins over them too
 if [ -n "$PATCHES" ]; then SIZE+=(--set "model.patches_per_image=$PATCHES"); fi
+if [ -n "$IMAGE_SCALE" ]; then SIZE+=(--set "image_scale=$IMAGE_SCALE"); fi
 export WEIGHTS MINUTES LR STAGE1_SHARE STAGE1_CONFIG CONFIG TRAIN_SCENES TRAIN_FRAMES HELDOUT_SCENES HELDOUT_FRAMES TRIALS DEVICE PROBE_STEPS
 export SIZE_ARGS="${SIZE[*]:-}" EVAL_ARGS="${EVAL_SIZE[*]:-}"
 
@@ -214,6 +223,8 @@ stage baseline 0 300 baseline
     echo
     if [ -n "$PATCHES" ]; then echo "Patches per frame in training: $PATCHES."
     else echo "Patches per frame in training: each config's own."; fi
+    echo
+    echo "Training clips resized by: ${IMAGE_SCALE:-1} (the VO: configs/vo/synthetic.yaml's image_scale)."
     echo
     stages_markdown
     "$PY" - "$WORK" <<'PYEOF'

@@ -72,7 +72,7 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     step time, trains from the given weights (or stage 1 from random weights, then stage 2 from
     stage 1's model), scores the result and the baseline on the held-out scenes, and leaves the
     trained weights (loadable with strict keys) in OUT_DIR. From weights it also takes PATCHES,
-    the training clips' patches per frame, over the dry run's own 4."""
+    the training clips' patches per frame, over the dry run's own 4, and IMAGE_SCALE, their resize."""
     from autoloop.model.checkpoint import load_model
     from autoloop.model.network import AutoLoopNet
 
@@ -81,7 +81,7 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     weights = tmp_path / "start.pth"
     torch.save(reference.state_dict(), weights)
     out = tmp_path / "out"
-    patches = {"PATCHES": "6"} if start == "weights" else {}
+    patches = {"PATCHES": "6", "IMAGE_SCALE": "2"} if start == "weights" else {}
     result = _run("gpu_pretrain.sh", "--dry", out, weights if start == "weights" else "scratch", 1, tmp_path=tmp_path,
                   **patches)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -105,6 +105,8 @@ def test_pretrain_dry_run_trains_evaluates_and_returns_five_files(tmp_path, star
     assert configs["run"]["model"]["patches_per_image"] == (6 if start == "weights" else 4)
     patches_line = "6" if start == "weights" else "each config's own"
     assert f"Patches per frame in training: {patches_line}." in report
+    assert configs["run"]["image_scale"] == (2.0 if start == "weights" else 1.0)
+    assert f"Training clips resized by: {2 if start == 'weights' else 1} " in report
     if start == "scratch":
         # stage 1 from random weights with one structure-only step, stage 2 from stage 1's model
         assert "Probe, stage1: median" in report and "Run, stage 1: 2 steps" in report
@@ -124,6 +126,8 @@ def test_pretrain_refuses_missing_weights_and_bad_minutes(tmp_path):
     assert bad.returncode == 2 and "MINUTES must be a positive number" in bad.stderr
     patches = _run("gpu_pretrain.sh", tmp_path / "out", weights, 5, tmp_path=tmp_path, timeout=30, PATCHES="4.5")
     assert patches.returncode == 2 and "PATCHES must be a positive whole number" in patches.stderr
+    scale = _run("gpu_pretrain.sh", tmp_path / "out", weights, 5, tmp_path=tmp_path, timeout=30, IMAGE_SCALE="big")
+    assert scale.returncode == 2 and "IMAGE_SCALE must be a positive number" in scale.stderr
     env = dict(os.environ, STAGE1_SHARE="1")
     share = subprocess.run(["bash", str(REPO / "scripts" / "gpu_pretrain.sh"), str(tmp_path / "out"), "scratch", "5"],
                            cwd=REPO, env=env, capture_output=True, text=True, timeout=30)
