@@ -132,4 +132,3 @@ def resized_intrinsics(intrinsics, scale: float) -> torch.Tensor:
     _check_last("intrinsics", k, 4)
     s = float(scale)
     return torch.cat([s * k[..., :2], s * (k[..., 2:] + 0.5) - 0.5], dim=-1)
-
