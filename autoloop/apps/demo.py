@@ -1,6 +1,6 @@
 """``scripts/demo.py`` (what ``make demo`` runs): the whole AutoLoop chain on the built-in data.
 
-    python scripts/demo.py --out demo_out [--frames 240] [--train-steps 12] [--trials 1] [--weights dpvo.pth]
+    python scripts/demo.py --out demo_out [--frames 240] [--train-steps 12] [--trials 1] [--weights FILE|random]
 
 1. render synthetic scenes in TartanAir's layout: training scenes with revisits, and held-out
    scenes that training never sees — ``autoloop.data.synthetic``;
@@ -13,10 +13,12 @@
    ``autoloop.inference`` + ``autoloop.eval``;
 5. one before/after table and a guide to the files written.
 
-No pretrained weights can be assumed here, so by default the chain starts from seeded random
-weights and the numbers show the pieces working together, not accuracy. ``--weights dpvo.pth``
-starts from DPVO's checkpoint instead. Every stage resumes: a second run reuses what the first
-wrote.
+By default the chain starts from the built-in model, ``weights/dpvo_synthetic.pth`` (DPVO's network
+trained here from random weights on generated scenes: it knows only the generated worlds), so
+the table compares a trained model with its fine-tuned self. ``--weights dpvo.pth`` starts from
+DPVO's checkpoint instead, ``--weights random`` from seeded random weights (the numbers then show
+the pieces working together, not accuracy). Every stage resumes: a second run reuses what the
+first wrote.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 from typing import Optional
 
 from autoloop.config import REPO_ROOT
+from autoloop.model.checkpoint import BUILTIN_WEIGHTS
 from autoloop.utils.cli import make_parser, run_cli
 
 __all__ = ["DemoConfig", "main", "parse_config", "cli"]
@@ -38,6 +41,10 @@ __all__ = ["DemoConfig", "main", "parse_config", "cli"]
 #: training scenes (revisiting paths, so the loop database has pairs) and held-out scenes
 TRAIN_SCENES = (("room", "loop"), ("street", "figure8"), ("room", "back_and_forth"))
 HELDOUT_SCENES = (("room", "revisit"), ("street", "loop"))
+#: fine-tuning a trained start as it was trained (frames upsampled 2x, 24 patches, no warm-up),
+#: gently; configs/finetune_tiny.yaml's own values suit a start from random weights
+TRAINED_START_OVERRIDES = ("max_image_width=null", "image_scale=2.0", "model.patches_per_image=24",
+                           "model.structure_only_steps=0", "optimizer.lr=1.0e-5")
 
 
 @dataclass(frozen=True)
@@ -50,9 +57,9 @@ class DemoConfig:
     frames: int = 240
     #: frames per held-out scene.
     heldout_frames: int = 80
-    #: image width and height of the synthetic scenes.
-    width: int = 320
-    height: int = 240
+    #: image width and height of the synthetic scenes (the built-in model's 160x120).
+    width: int = 160
+    height: int = 120
     #: master seed of every stage (held-out scenes use seeds from 1000 on).
     seed: int = 0
     #: fine-tuning steps (``configs/finetune_tiny.yaml`` otherwise; 0 skips stages 3-4's "after").
@@ -60,9 +67,10 @@ class DemoConfig:
     #: VO runs per held-out scene (the paper: 5; the ATE is their median).
     eval_trials: int = 1
     #: DPVO / AutoLoop checkpoint to start from (None: seeded random weights).
-    weights: Optional[Path] = None
-    #: VO config of the evaluation, in ``configs/vo/`` (fast.yaml: DPVO's 48-patch setting).
-    vo_config: str = "fast.yaml"
+    weights: Optional[Path] = BUILTIN_WEIGHTS
+    #: VO config of the evaluation, in ``configs/vo/`` (synthetic.yaml: the built-in model's, at
+    #: 160x120 with frames upsampled 2x).
+    vo_config: str = "synthetic.yaml"
 
 
 def _banner(text: str) -> None:
@@ -116,7 +124,8 @@ def finetune(cfg: DemoConfig, train_root: Path, db_path: Path, weights: Path) ->
     from autoloop.train import main as train_main
     from autoloop.train.checkpoints import list_checkpoints
 
-    train_cfg = load_train_config(REPO_ROOT / "configs" / "finetune_tiny.yaml", [f"steps={cfg.train_steps}"])
+    overrides = [*(TRAINED_START_OVERRIDES if cfg.weights is not None else ()), f"steps={cfg.train_steps}"]
+    train_cfg = load_train_config(REPO_ROOT / "configs" / "finetune_tiny.yaml", overrides)
     run_dir = cfg.out / "finetune"
     train_cfg = dataclasses.replace(train_cfg, data_roots=[train_root], loops_db=db_path,
                                     weights=weights, out=run_dir, seed=cfg.seed)
@@ -163,7 +172,7 @@ def comparison_table(runs: dict) -> str:
 GUIDE = """Files written under {out}:
   data/train/, data/heldout/   rendered scenes (TartanAir layout: image_left/, depth_left/, pose_left.txt)
   loops.db (+ report PNG)      the loop-closure database of the training scenes
-  start_model.pth              the starting weights (seeded random unless --weights)
+  start_model.pth              the starting weights with --weights random (seeded); else --weights itself
   finetune/                    the fine-tuning run: config.yaml, metrics.jsonl, checkpoints/, model.pth,
                                tensorboard/ (tensorboard --logdir {out}/finetune), training.png
   eval_before/, eval_after/    VO on the held-out scenes: trajectories (TUM), results.md/json/csv, plots
@@ -241,11 +250,12 @@ def parse_config(argv=None) -> DemoConfig:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--train-steps", type=int, default=d.train_steps, help="fine-tuning steps (0 skips)")
     p.add_argument("--trials", type=int, default=d.eval_trials, help="VO runs per held-out scene")
-    p.add_argument("--weights", type=Path, default=None, help="DPVO/AutoLoop checkpoint to start from")
+    p.add_argument("--weights", default=str(d.weights),
+                   help="checkpoint to start from (default: the built-in model); 'random': seeded random weights")
     a = p.parse_args(argv)
     return DemoConfig(out=a.out, frames=a.frames, heldout_frames=a.heldout_frames, width=a.width,
                       height=a.height, seed=a.seed, train_steps=a.train_steps, eval_trials=a.trials,
-                      weights=a.weights)
+                      weights=None if a.weights == "random" else Path(a.weights))
 
 
 def cli(argv=None) -> int:

@@ -6,6 +6,8 @@
     python scripts/eval.py --dataset tartanair --root data/tartanair_test --split test --weights dpvo.pth
     python scripts/eval.py --dataset tartanair --root data/synthetic --sequences room_loop_000 --oracle --trials 1
     python scripts/eval.py --dataset tartanair --root data/heldout --baseline constant-velocity --trials 1
+    python scripts/eval.py --dataset tartanair --root data/heldout --weights weights/dpvo_synthetic.pth \\
+        --config configs/vo/synthetic.yaml          # the built-in model on generated 160x120 scenes
     torchrun --nproc_per_node 4 scripts/eval.py --dataset kitti ... --distributed     # 4 processes, one results
     python scripts/eval.py --dataset kitti ... --shard 2/8 --out runs/part2            # a scheduler array task
     python scripts/eval.py --dataset kitti ... --merge runs/part* --out runs/eval_kitti # gather the parts
@@ -13,7 +15,9 @@
 Writes into --out: per-sequence trajectories (TUM, one per trial), results.json, results.csv,
 results.md (the paper's table with DPVO's and AutoLoop's published numbers) and top-view PNGs.
 Rerunning the same command resumes: finished trials are kept, failed ones retried.
-Without --weights the network has random weights and the numbers are meaningless.
+Without --weights the network has random weights and the numbers are meaningless. The built-in
+model for trying the tools, weights/dpvo_synthetic.pth (with configs/vo/synthetic.yaml), was
+trained here on generated scenes only: it knows the generated worlds, not real images.
 Exit status: 0 all sequences scored, 1 some sequence failed, 2 bad input, 130 interrupted.
 """
 
@@ -30,8 +34,8 @@ def build_parser():
     p = make_parser(__doc__)
     p.add_argument("--dataset", required=True, choices=["kitti", "euroc", "tum", "icl-nuim", "tartanair"])
     p.add_argument("--root", type=Path, required=True, help="the benchmark's root folder (see README: layouts)")
-    p.add_argument("--weights", type=Path, default=None, help="checkpoint (dpvo.pth or AutoLoop's); "
-                                                              "omitted = random weights")
+    p.add_argument("--weights", type=Path, default=None, help="checkpoint (dpvo.pth or AutoLoop's; "
+                   "weights/dpvo_synthetic.pth: the built-in model, generated scenes only); omitted = random weights")
     p.add_argument("--sequences", nargs="+", default=[], help="sequence names (default: the dataset config's)")
     p.add_argument("--trials", type=int, default=5, help="VO runs per sequence; ATE = their median (default 5)")
     p.add_argument("--seed", type=int, default=1234, help="trial k runs with seed + k (default 1234)")

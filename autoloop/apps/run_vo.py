@@ -4,10 +4,15 @@
         --weights dpvo.pth --out traj.txt --plot traj.png
     python scripts/run_vo.py --images video.mp4 --calib calib.txt --weights dpvo.pth --stride 2
     python scripts/run_vo.py --images data/synthetic/room_loop_000 --oracle --out traj.txt   # ground-truth oracle
+    python scripts/run_vo.py --images data/heldout/room_loop_000 --calib "80 80 80 60" \\
+        --weights weights/dpvo_synthetic.pth --config configs/vo/synthetic.yaml   # the built-in model
 
 --calib: "fx fy cx cy [k1 k2 p1 p2 [k3]]" or a file holding those numbers (distortion -> undistorted).
 Timestamps come from the file names when they are numbers (16+ digit integers: nanoseconds), else
 the frame index; evo_ape reads the output directly: evo_ape tum groundtruth.txt traj.txt -as
+The built-in model, weights/dpvo_synthetic.pth (VO config configs/vo/synthetic.yaml), was trained
+here on generated 160x120 scenes only: use it to try the tool on such scenes; on real images
+use DPVO's dpvo.pth.
 Exit status: 0 done, 2 bad input, 130 interrupted.
 
 Input: a folder of images (a TartanAir-layout sequence folder is read through its
@@ -243,7 +248,8 @@ def build_parser():
     p = make_parser(__doc__)
     p.add_argument("--images", type=Path, required=True, help="image folder or video file")
     p.add_argument("--calib", default=None, help='"fx fy cx cy [k1 k2 p1 p2 [k3]]" or a file with those numbers')
-    p.add_argument("--weights", type=Path, default=None, help="checkpoint (omitted: random weights)")
+    p.add_argument("--weights", type=Path, default=None, help="checkpoint (dpvo.pth; weights/dpvo_synthetic.pth: the built-in "
+                   "model, generated scenes only; omitted: random weights)")
     p.add_argument("--config", type=Path, default=Path("configs/vo/default.yaml"), help="VO config YAML")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="VO config override (repeatable)")

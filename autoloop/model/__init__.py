@@ -15,6 +15,7 @@ _LAZY = {
     "CorrBlock": "autoloop.model.corr_block",
     "Update": "autoloop.model.update",
     "DPVONet": "autoloop.model.dpvo_net",
+    "BUILTIN_WEIGHTS": "autoloop.model.checkpoint",
     "CheckpointError": "autoloop.model.checkpoint",
     "load_model": "autoloop.model.checkpoint",
     "load_state_dict_checked": "autoloop.model.checkpoint",
