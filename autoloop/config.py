@@ -26,11 +26,15 @@ from autoloop.errors import AutoLoopError
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "REPO_ROOT", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping",
+__all__ = ["BUILTIN_WEIGHTS", "ConfigError", "REPO_ROOT", "from_dict", "load_config", "merge_mappings", "read_yaml_mapping",
            "resolve_config_path", "to_dict", "save_config", "parse_overrides"]
 
 #: the source checkout the package was installed from (editable install): configs/ lives there
 REPO_ROOT = Path(__file__).resolve().parents[1]
+#: the model trained here from random weights on generated scenes (weights/README.md): it knows
+#: only the generated worlds; for real images use DPVO's published dpvo.pth. Defined here, not in
+#: autoloop.model.checkpoint, so that naming it as a default does not load torch.
+BUILTIN_WEIGHTS = REPO_ROOT / "weights" / "dpvo_synthetic.pth"
 
 
 def resolve_config_path(path: str | Path | None) -> Path | None:

@@ -69,3 +69,15 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("a: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(Outer, bad)
+
+
+def test_demo_defaults_need_no_torch():
+    """The demo's config (its default weights: the built-in model) is built without loading torch,
+    so ``make demo --help`` and a bad flag answer at once."""
+    import subprocess
+    import sys
+
+    code = ("import sys, autoloop.apps.demo as demo; cfg = demo.DemoConfig(); "
+            "print(cfg.weights.name, 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["dpvo_synthetic.pth", "False"]

@@ -31,8 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-from autoloop.config import REPO_ROOT
-from autoloop.model.checkpoint import BUILTIN_WEIGHTS
+from autoloop.config import BUILTIN_WEIGHTS, REPO_ROOT
 from autoloop.utils.cli import make_parser, run_cli
 
 __all__ = ["DemoConfig", "main", "parse_config", "cli"]

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from autoloop.config import REPO_ROOT
+from autoloop.config import BUILTIN_WEIGHTS
 from autoloop.errors import AutoLoopError
 
 __all__ = [
@@ -47,9 +47,6 @@ logger = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "autoloop"
 #: Current version of the AutoLoop checkpoint layout.
 CHECKPOINT_VERSION = 1
-#: The model trained here from random weights on generated scenes (weights/README.md): it knows
-#: only the generated worlds; for real images use DPVO's published dpvo.pth.
-BUILTIN_WEIGHTS = REPO_ROOT / "weights" / "dpvo_synthetic.pth"
 #: Key prefix added by DistributedDataParallel.
 DDP_PREFIX = "module."
 #: Substrings of upstream keys that are not parameters of the network and are discarded.
