@@ -37,7 +37,7 @@ import numpy as np
 from autoloop.apps.ablation_report import DIAGNOSTICS, METRICS, paired_against, plot, results_markdown, summarize
 from autoloop.utils.cli import make_parser, run_cli
 
-__all__ = ["ARMS", "AblationConfig", "main", "build_parser", "cli"]
+__all__ = ["ARMS", "PAPER_ARMS", "AblationConfig", "main", "build_parser", "cli"]
 
 #: arm -> curriculum overrides (configs/curriculum.yaml keys); w0 = 0.1, wF = 1 unless set
 ARMS = {
@@ -47,7 +47,12 @@ ARMS = {
     "constant-1": {"kind": "constant", "w0": 1.0, "wF": 1.0},
     "linear": {"kind": "linear"},
     "cosine": {"kind": "cosine"},
+    # not a curriculum: a loop weight ~1e-6 of the update, so any difference from `none` is what
+    # a negligible perturbation of the training does to the result (the ablation's noise floor)
+    "placebo": {"kind": "constant", "w0": 1.0e-4, "wF": 1.0e-4},
 }
+#: the paper's arms, run by default (``placebo`` on request)
+PAPER_ARMS = [arm for arm in ARMS if arm != "placebo"]
 
 
 @dataclass(frozen=True)
@@ -63,7 +68,7 @@ class AblationConfig:
     heldout_root: Path
     out: Path = Path("runs/ablation")
     heldout_sequences: list[str] = field(default_factory=list)
-    arms: list[str] = field(default_factory=lambda: list(ARMS))
+    arms: list[str] = field(default_factory=lambda: list(PAPER_ARMS))
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     #: fine-tuning config and overrides (the same for every arm but the curriculum)
     train_config: Path = Path("configs/finetune_tiny.yaml")
@@ -199,7 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout", type=Path, required=True, help="held-out scenes (TartanAir layout)")
     p.add_argument("--sequences", nargs="*", default=[], help="held-out sequence names (default: all)")
     p.add_argument("--out", type=Path, default=Path("runs/ablation"))
-    p.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    p.add_argument("--arms", nargs="+", default=list(PAPER_ARMS), choices=list(ARMS),
+                   help="curricula to run (default: the paper's six; `placebo`, w_loop = 1e-4, measures "
+                        "how far a negligible change of the training moves the scores)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     p.add_argument("--steps", type=int, default=60, help="fine-tuning steps per run")
     p.add_argument("--train-config", type=Path, default=Path("configs/finetune_tiny.yaml"))

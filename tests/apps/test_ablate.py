@@ -61,3 +61,22 @@ def test_two_arms_one_seed(train_data, heldout, tmp_path):
     assert (cfg.out / "ablation.png").stat().st_size > 5000
     again = main(cfg)  # resumes: every run is read back
     assert again["rows"] == result["rows"] and again["reference"] == reference
+
+
+def test_placebo_arm_is_opt_in_and_a_negligible_constant():
+    """``placebo`` (the noise floor: a loop weight of 1e-4) is not one of the default arms, and its
+    overrides build a constant controller at 1e-4 through the ablation's own training config."""
+    from autoloop.apps.ablate import ARMS, PAPER_ARMS, build_parser
+    from autoloop.curriculum.config import build_controller
+    from autoloop.train import load_train_config
+
+    args = build_parser().parse_args(["--weights", "w.pth", "--data-root", "d", "--loops", "l.db", "--heldout", "h"])
+    assert args.arms == PAPER_ARMS == ["ddpg", "none", "constant-w0", "constant-1", "linear", "cosine"]
+    overrides = [f"curriculum.{key}={value}" for key, value in ARMS["placebo"].items()]
+    cfg = load_train_config("configs/ablation_synthetic.yaml", overrides).curriculum
+    controller = build_controller(cfg, total_steps=150)
+    weights = [controller.weight]
+    for step in range(3):
+        controller.step(loop_loss=0.5, progress=(step + 1) / 150)
+        weights.append(controller.weight)
+    assert weights == [1e-4] * 4
