@@ -1,7 +1,9 @@
 """Atomic file writes: a crash or Ctrl-C never leaves a half-written file behind.
 
 Each writer goes to a temporary file in the destination folder, flushes it to disk and
-renames it over the destination (``os.replace`` is atomic on POSIX and Windows).
+renames it over the destination (``os.replace`` is atomic on POSIX and Windows). The file gets
+the permissions a plain ``open(path, "w")`` would give it (an existing file keeps its own), not
+the owner-only mode of a temporary file, so results stay readable by a group on a cluster.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
@@ -31,6 +34,12 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # the only portable way to read it is to set it
+    os.umask(mask)
+    return mask
 
 
 def atomic_save_with(path: str | Path, writer: Callable[[Path], None]) -> Path:
